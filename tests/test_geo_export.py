@@ -11,20 +11,17 @@ from __future__ import annotations
 import importlib.util
 import json
 
+import geojson  # the [maps] extra and geojson are part of [test]: a missing install fails, never skips
+import gpxpy
 import numpy as np
 import pytest
+from shapely.geometry import Point, shape
 
-geojson = pytest.importorskip("geojson", reason="in the test extra")
-gpxpy = pytest.importorskip("gpxpy", reason="the maps extra (in the test extra)")
-shapely = pytest.importorskip("shapely", reason="the maps extra (in the test extra)")
-
-from shapely.geometry import Point, shape  # noqa: E402
-
-from agv_mpc.cli import export as export_cmd  # noqa: E402
-from agv_mpc.cli import sim as sim_cmd  # noqa: E402
-from agv_mpc.models.course import load_course  # noqa: E402
-from agv_mpc.sim.geo_export import course_geojson  # noqa: E402
-from agv_mpc.sim.mcap_log import read_log_csv  # noqa: E402
+from agv_mpc.cli import export as export_cmd
+from agv_mpc.cli import sim as sim_cmd
+from agv_mpc.models.course import load_course
+from agv_mpc.sim.geo_export import course_geojson
+from agv_mpc.sim.mcap_log import read_log_csv
 
 
 def _features(fc, kind):

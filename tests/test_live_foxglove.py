@@ -12,18 +12,16 @@ import math
 import struct
 import threading
 
+import foxglove  # noqa: F401 - [live-foxglove] and websockets are in [test]: a missing install fails, never skips
 import pytest
+import websockets
+from mcap_protobuf.decoder import DecoderFactory
 
-pytest.importorskip("foxglove", reason="the live-foxglove extra (in the test extra)")
-websockets = pytest.importorskip("websockets")
-
-from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
-
-from agv_mpc.loop.controllers import make_controller  # noqa: E402
-from agv_mpc.models.course import load_course  # noqa: E402
-from agv_mpc.models.params import load_vehicle  # noqa: E402
-from agv_mpc.sim.live_foxglove import FoxgloveLiveServer  # noqa: E402
-from agv_mpc.sim.loop import SimOptions, run_simulation  # noqa: E402
+from agv_mpc.loop.controllers import make_controller
+from agv_mpc.models.course import load_course
+from agv_mpc.models.params import load_vehicle
+from agv_mpc.sim.live_foxglove import FoxgloveLiveServer
+from agv_mpc.sim.loop import SimOptions, run_simulation
 
 SUBPROTOCOL = "foxglove.sdk.v1"      # what foxglove-sdk 0.30 serves (the app offers it)
 

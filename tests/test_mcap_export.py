@@ -13,20 +13,18 @@ import json
 import math
 from pathlib import Path
 
+import foxglove  # noqa: F401 - the [mcap] extra is part of [test]: a missing install fails, never skips
 import pytest
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
 
-pytest.importorskip("foxglove", reason="the mcap extra (in the test extra)")
-pytest.importorskip("mcap")
-
-from mcap.reader import make_reader  # noqa: E402
-from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
-
-from agv_mpc.cli import drive as drive_cmd  # noqa: E402
-from agv_mpc.cli import export as export_cmd  # noqa: E402
-from agv_mpc.cli import sim as sim_cmd  # noqa: E402
-from agv_mpc.models.course import load_course  # noqa: E402
-from agv_mpc.sim.foxglove_channels import TOPICS  # noqa: E402
-from agv_mpc.sim.mcap_log import mcap_channel_summary, read_log_csv  # noqa: E402
+from agv_mpc.cli import drive as drive_cmd
+from agv_mpc.cli import export as export_cmd
+from agv_mpc.cli import hil as hil_cmd
+from agv_mpc.cli import sim as sim_cmd
+from agv_mpc.models.course import load_course
+from agv_mpc.sim.foxglove_channels import TOPICS
+from agv_mpc.sim.mcap_log import mcap_channel_summary, read_log_csv
 
 GOLDEN = Path(__file__).resolve().parent / "golden"
 PER_CYCLE = ("/truck/pose", "/gnss/fix", "/control/command", "/control/diagnostics",
@@ -159,6 +157,17 @@ def test_mcap_flag_without_the_extra_exits_2_and_names_it(monkeypatch, tmp_path,
     assert sim_cmd.main(["--course", "riverside", "--controller", "pd", "--live",
                          "--live-protocol", "foxglove"]) == 2
     assert "pip install 'agv-mpc[live-foxglove]'" in capsys.readouterr().err
+    # agv hil refuses before it starts the truck; agv export before it reads the run
+    assert hil_cmd.main(["--course", "riverside", "--controller", "pd", "--mcap", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "agv hil: --mcap" in err and "pip install 'agv-mpc[mcap]'" in err
+    assert hil_cmd.main(["--course", "riverside", "--controller", "pd", "--live",
+                         "--live-protocol", "foxglove"]) == 2
+    assert "pip install 'agv-mpc[live-foxglove]'" in capsys.readouterr().err
+    (tmp_path / "log.csv").write_text("time_s,x_north_m,y_east_m\n0,0,0\n")
+    assert export_cmd.main([str(tmp_path), "--mcap", str(f)]) == 2
+    err = capsys.readouterr().err
+    assert "agv export: --mcap" in err and "pip install 'agv-mpc[mcap]'" in err and "Traceback" not in err
     assert not f.exists()
 
 

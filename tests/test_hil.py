@@ -63,7 +63,8 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path):
         [sys.executable, "-m", "agv_mpc.cli", "hil", "--course", str(course), "--controller", "pd",
          "--time-scale", "10", "--json", str(tmp_path / "s.json"), "--out", str(out),
          "--start-utc", "2006-06-15T23:59:50Z", "--gps-timeout", "1.5",   # 150 ms wall: CI load
-         "--realtime-priority", "20"],                                     # SCHED_FIFO where permitted
+         "--realtime-priority", "20",                                      # SCHED_FIFO where permitted
+         "--mcap", str(tmp_path / "hil.mcap")],                            # issue 22: agv hil --mcap
         capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads((tmp_path / "s.json").read_text())
@@ -90,6 +91,14 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path):
     assert not Path(s["truck"]["link"]).parent.exists()
     assert s["truck"]["end_reason"] == "finished"
     truck = json.loads((out / "truck-summary.json").read_text())
+    # --mcap passed through to agv drive: one pose per log row, every raw NMEA line, the fixes
+    # as foxglove.LocationFix (the fault guarded: the flag accepted by agv hil but dropped)
+    from agv_mpc.sim.mcap_log import mcap_channel_summary, read_log_csv
+    chans = {c.topic: c for c in mcap_channel_summary(tmp_path / "hil.mcap")}
+    raw = [ln for ln in (out / "drive" / "gps_raw.nmea").read_bytes().splitlines() if ln.strip()]
+    assert chans["/truck/pose"].messages == len(read_log_csv(out / "drive" / "log.csv").rows)
+    assert chans["/nmea/raw"].messages == len(raw) > 0
+    assert chans["/gnss/fix"].schema == "foxglove.LocationFix" and chans["/gnss/fix"].messages > 100
     assert {f.name for f in dataclasses.fields(RunSummary)} <= set(truck)
     # replaying the recorded raw NMEA gives the very same commands
     from agv_mpc.cli import drive as drive_cmd

@@ -64,7 +64,8 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path):
          "--time-scale", "10", "--json", str(tmp_path / "s.json"), "--out", str(out),
          "--start-utc", "2006-06-15T23:59:50Z", "--gps-timeout", "1.5",   # 150 ms wall: CI load
          "--realtime-priority", "20",                                      # SCHED_FIFO where permitted
-         "--mcap", str(tmp_path / "hil.mcap")],                            # issue 22: agv hil --mcap
+         "--mcap", str(tmp_path / "hil.mcap"),                             # issue 22: agv hil --mcap
+         "--live", "--live-protocol", "foxglove", "--no-tuning"],          # and the Foxglove sink
         capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
     s = json.loads((tmp_path / "s.json").read_text())
@@ -99,6 +100,7 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path):
     assert chans["/truck/pose"].messages == len(read_log_csv(out / "drive" / "log.csv").rows)
     assert chans["/nmea/raw"].messages == len(raw) > 0
     assert chans["/gnss/fix"].schema == "foxglove.LocationFix" and chans["/gnss/fix"].messages > 100
+    assert "live view: ws://127.0.0.1:" in proc.stderr          # --live-protocol passed on to agv drive
     assert {f.name for f in dataclasses.fields(RunSummary)} <= set(truck)
     # replaying the recorded raw NMEA gives the very same commands
     from agv_mpc.cli import drive as drive_cmd

@@ -178,3 +178,22 @@ def test_changes_that_can_never_apply_are_rejected_by_the_server_at_once():
     names = {p.name: p.get_value() for p in on.parameters()}
     lo, hi = ctrl.tunables()["kpp"][1:]
     assert names["kpp.bounds"] == [lo, hi] and names["kpp"] == ctrl.tunables()["kpp"][0]
+
+
+def test_the_commands_serve_foxglove_with_live_protocol_foxglove(tmp_path, capsys):
+    """agv sim and agv drive (the vehicle's path, here a replay) start the Foxglove server, not
+    the browser page (the fault guarded: --live-protocol parsed but ignored by a command)."""
+    from pathlib import Path
+
+    from agv_mpc.cli import drive as drive_cmd
+    from agv_mpc.cli import sim as sim_cmd
+    golden = Path(__file__).resolve().parent / "golden"
+    assert sim_cmd.main(["--course", "riverside", "--controller", "pd", "--max-waypoints", "2",
+                         "--time-limit", "3", "--live", "--live-speed", "0",
+                         "--live-protocol", "foxglove"]) == 0
+    out = capsys.readouterr()
+    assert "live view: ws://127.0.0.1:" in out.out + out.err
+    assert drive_cmd.main(["--config", str(golden / "replay.toml"), "--replay",
+                           str(golden / "riverside_hil.nmea"), "--out", str(tmp_path / "run"),
+                           "--live", "--live-protocol", "foxglove"]) == 0
+    assert "live view: ws://127.0.0.1:" in capsys.readouterr().err

@@ -163,3 +163,17 @@ def test_bad_constructor_arguments_name_themselves(tmp_path):
         PathFollowEnv(course="square-spiral", condition="warp")
     with pytest.raises(ValueError, match="dt_s"):
         PathFollowEnv(course="square-spiral", dt_s=0.1)
+
+
+def test_the_example_drives_pd_mpc_and_random_through_the_environment(capsys):
+    # the fault guarded: docs/gym.md's example command no longer running (adaptor or API drift)
+    from agv_mpc.gym.example import main as example_main
+    assert example_main(["--course", "square-spiral", "--max-waypoints", "3",
+                         "--agents", "pd,mpc,random"]) == 0
+    rows = {cells[1].strip(): [c.strip() for c in cells[2:-1]]
+            for cells in (ln.split("|") for ln in capsys.readouterr().out.splitlines())
+            if len(cells) > 8 and cells[1].strip() in ("pd", "mpc", "random")}
+    assert set(rows) == {"pd", "mpc", "random"}
+    for name in ("pd", "mpc"):       # the controllers finish the three waypoints
+        assert rows[name][2] == "terminated" and rows[name][3] == "True", rows[name]
+    assert float(rows["pd"][0]) > 10 * abs(float(rows["random"][0]))   # progress pays; creeping does not

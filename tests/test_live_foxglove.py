@@ -12,18 +12,16 @@ import math
 import struct
 import threading
 
+import foxglove  # noqa: F401 - [live-foxglove] and websockets are in [test]: a missing install fails, never skips
 import pytest
+import websockets
+from mcap_protobuf.decoder import DecoderFactory
 
-pytest.importorskip("foxglove", reason="the live-foxglove extra (in the test extra)")
-websockets = pytest.importorskip("websockets")
-
-from mcap_protobuf.decoder import DecoderFactory  # noqa: E402
-
-from agv_mpc.loop.controllers import make_controller  # noqa: E402
-from agv_mpc.models.course import load_course  # noqa: E402
-from agv_mpc.models.params import load_vehicle  # noqa: E402
-from agv_mpc.sim.live_foxglove import FoxgloveLiveServer  # noqa: E402
-from agv_mpc.sim.loop import SimOptions, run_simulation  # noqa: E402
+from agv_mpc.loop.controllers import make_controller
+from agv_mpc.models.course import load_course
+from agv_mpc.models.params import load_vehicle
+from agv_mpc.sim.live_foxglove import FoxgloveLiveServer
+from agv_mpc.sim.loop import SimOptions, run_simulation
 
 SUBPROTOCOL = "foxglove.sdk.v1"      # what foxglove-sdk 0.30 serves (the app offers it)
 
@@ -180,3 +178,22 @@ def test_changes_that_can_never_apply_are_rejected_by_the_server_at_once():
     names = {p.name: p.get_value() for p in on.parameters()}
     lo, hi = ctrl.tunables()["kpp"][1:]
     assert names["kpp.bounds"] == [lo, hi] and names["kpp"] == ctrl.tunables()["kpp"][0]
+
+
+def test_the_commands_serve_foxglove_with_live_protocol_foxglove(tmp_path, capsys):
+    """agv sim and agv drive (the vehicle's path, here a replay) start the Foxglove server, not
+    the browser page (the fault guarded: --live-protocol parsed but ignored by a command)."""
+    from pathlib import Path
+
+    from agv_mpc.cli import drive as drive_cmd
+    from agv_mpc.cli import sim as sim_cmd
+    golden = Path(__file__).resolve().parent / "golden"
+    assert sim_cmd.main(["--course", "riverside", "--controller", "pd", "--max-waypoints", "2",
+                         "--time-limit", "3", "--live", "--live-speed", "0",
+                         "--live-protocol", "foxglove"]) == 0
+    out = capsys.readouterr()
+    assert "live view: ws://127.0.0.1:" in out.out + out.err
+    assert drive_cmd.main(["--config", str(golden / "replay.toml"), "--replay",
+                           str(golden / "riverside_hil.nmea"), "--out", str(tmp_path / "run"),
+                           "--live", "--live-protocol", "foxglove"]) == 0
+    assert "live view: ws://127.0.0.1:" in capsys.readouterr().err

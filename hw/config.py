@@ -24,13 +24,12 @@ Relative paths are relative to the directory of the config file. Times in ``[saf
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from agv_mpc.models.actuation import DaqCalibration
-from agv_mpc.models.tomlconfig import coerce, dump_toml, read_dataclass
+from agv_mpc.models.tomlconfig import coerce, dump_toml, read_dataclass, read_toml
 
 
 class ConfigError(ValueError):
@@ -304,13 +303,7 @@ def _check_daq_options(driver: str, options: dict, source: str) -> None:
 def load_config(path: str | Path) -> DriveConfig:
     """Read and validate a drive configuration TOML file."""
     path = Path(path)
-    try:
-        with open(path, "rb") as fh:
-            data = tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {path}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, ConfigError)     # the one reader: missing, a directory, bad TOML
     return config_from_dict(data, str(path), path.resolve().parent)
 
 

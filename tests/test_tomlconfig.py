@@ -15,6 +15,7 @@ import pytest
 from agv_mpc.heuristics.config import ConfigError, dump_pd_config, load_pd_config
 from agv_mpc.heuristics.pure_pursuit import load_pure_pursuit_config
 from agv_mpc.heuristics.stanley import load_stanley_config
+from agv_mpc.hw.config import ConfigError as DriveConfigError
 from agv_mpc.hw.config import config_from_dict as drive_from_dict
 from agv_mpc.hw.config import dump_config, load_config
 from agv_mpc.models.params import ParamsError, load_vehicle
@@ -130,6 +131,24 @@ def test_read_toml_errors(tmp_path):
     p.write_text("a = = 1\n")
     with pytest.raises(Bad, match="bad.toml: not valid TOML"):
         read_toml(p, Bad)
+
+
+
+@pytest.mark.parametrize("loader, err", [
+    (load_vehicle, ParamsError), (load_pd_config, ConfigError), (load_mpc_config, MPCConfigError),
+    (load_stanley_config, ConfigError), (load_pure_pursuit_config, ConfigError),
+    (load_config, DriveConfigError),
+])
+def test_every_loader_reads_the_file_through_read_toml(tmp_path, loader, err):
+    """Fault caught: a loader with its own copy of the file reading (the drive config's
+    ``load_config`` had one, without the directory case: ``agv drive --config somedir``
+    escaped as IsADirectoryError). Bad TOML and a directory are errors naming the path."""
+    bad = tmp_path / "bad.toml"
+    bad.write_text("a = = 1\n")
+    with pytest.raises(err, match="bad.toml: not valid TOML"):
+        loader(bad)
+    with pytest.raises(err, match="is a directory, not a TOML file"):
+        loader(tmp_path)
 
 
 # ---------------------------------------------------------------- every config, one reader

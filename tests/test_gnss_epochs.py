@@ -13,6 +13,7 @@ from collections import deque
 from pathlib import Path
 
 import pytest
+from helpers.paths import NMEA_LOG_DIR, nmea_log, require
 
 from agv_mpc.hw.nmea import (
     EpochAssembler,
@@ -29,8 +30,9 @@ from agv_mpc.hw.nmea import (
     parse_sentence,
 )
 
-NMEA_DIR = Path(__file__).resolve().parents[2] / "shared" / "realdata" / "nmea"
-LOGS = sorted(NMEA_DIR.glob("*.log"))
+# every real log; a single None when the folder is absent, so that the test fails under CI=true
+# or skips on a developer machine (helpers.paths.require), instead of vanishing
+LOGS: list[Path | None] = list(sorted(NMEA_LOG_DIR.glob("*.log"))) or [None]
 SEEDS = (1, 2, 3)
 
 
@@ -107,11 +109,12 @@ def ms(fix) -> int:
     return round(fix.time_utc_s * 1000)
 
 
-@pytest.mark.skipif(not LOGS, reason="real NMEA logs not beside the repo")
-@pytest.mark.parametrize("path", LOGS, ids=lambda p: p.name.split("__")[-1])
+@pytest.mark.parametrize("path", LOGS, ids=lambda p: "missing" if p is None else p.name.split("__")[-1])
 def test_fixes_are_the_position_epochs_of_every_real_log_clean_and_corrupted(path):
     """Issue 20: `fixes` = distinct UTC times with a valid position, also after damage
     (an epoch whose RMC was damaged but whose GGA survived is still a fix)."""
+    require(path is not None, f"real NMEA logs not found beside the repository: {NMEA_LOG_DIR}")
+    assert path is not None
     data = path.read_bytes()
     for seed in (None, *SEEDS):
         text = data if seed is None else corrupt(data, seed)
@@ -126,9 +129,7 @@ def test_fixes_are_the_position_epochs_of_every_real_log_clean_and_corrupted(pat
 
 def test_the_corruption_damages_rmc_of_epochs_whose_gga_survives():
     """The case of the issue: corrupted nmea-rtk keeps GGA-only epochs (101 of 120 were kept before)."""
-    path = NMEA_DIR / "ntpsec__gpsd__test__daemon__nmea-rtk.log"
-    if not path.is_file():
-        pytest.skip("real NMEA logs not beside the repo")
+    path = nmea_log("ntpsec__gpsd__test__daemon__nmea-rtk.log")
     text = corrupt(path.read_bytes(), SEEDS[0])
     fixes, stats = parse_bytes(text)
     gga_only = [f for f in fixes if "RMC" not in f.source]
@@ -288,7 +289,7 @@ from hypothesis import strategies as st  # noqa: E402
 
 def _real_lines() -> list[bytes]:
     out: list[bytes] = []
-    for path in LOGS:
+    for path in filter(None, LOGS):         # without the logs: one synthetic sentence
         out += [ln.rstrip(b"\r") for ln in path.read_bytes().split(b"\n") if ln.startswith(b"$")]
     return out or [stream(rmc("120000.00"), gga("120000.00")).split(b"\r\n")[0]]
 
@@ -330,9 +331,7 @@ def test_fuzz_epochs_of_damaged_real_sentences_stay_total_and_counted(data, earl
 
 def test_heading_only_epochs_are_kept_for_the_estimator():
     """rst39's $PASHR between GGAs: heading epochs without a position, queued with their accuracy."""
-    path = NMEA_DIR / "ntpsec__gpsd__test__daemon__rst39.log"
-    if not path.is_file():
-        pytest.skip("real NMEA logs not beside the repo")
+    path = nmea_log("ntpsec__gpsd__test__daemon__rst39.log")
     stats = NmeaStats()
     parser = NmeaStreamParser(stats=stats, report_void=True, allow_comments=True)
     asm = EpochAssembler(stats=stats)

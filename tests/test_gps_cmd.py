@@ -4,21 +4,25 @@ from __future__ import annotations
 import csv
 import json
 import math
-from pathlib import Path
 
 import pytest
-from helpers.paths import on_ci
+from helpers.paths import NMEA_LOG_DIR, nmea_log
 
 from agv_mpc.cli import gps as gps_cmd
 from agv_mpc.hw.nmea import checksum
 
-REPO = Path(__file__).resolve().parents[1]
-NMEA_DIR = REPO.parent / "shared" / "realdata" / "nmea"
-BT451 = NMEA_DIR / "ntpsec__gpsd__test__daemon__bt451.log"
-RST39 = NMEA_DIR / "ntpsec__gpsd__test__daemon__rst39.log"
+BT451 = NMEA_LOG_DIR / "ntpsec__gpsd__test__daemon__bt451.log"
+RST39 = NMEA_LOG_DIR / "ntpsec__gpsd__test__daemon__rst39.log"
 
-needs_logs = pytest.mark.skipif(not BT451.is_file() and not on_ci(),
-                                reason="real NMEA logs not beside the repo (CI=true fails instead)")
+
+@pytest.fixture
+def real_logs() -> None:
+    """The two real logs these tests read: fail under CI=true, skip elsewhere (require)."""
+    nmea_log(BT451.name)
+    nmea_log(RST39.name)
+
+
+needs_logs = pytest.mark.usefixtures("real_logs")
 
 
 def nmea(body: str) -> str:

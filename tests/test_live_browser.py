@@ -6,7 +6,8 @@ standard-library WebSocket client below, the way a person would use the page: th
 keyboard key, clicks into the value box, types, and clicks "apply" -- so the change goes
 through the page's own form handler and ``fetch``. The run log must show the change.
 
-Chromium is required (CI installs it in .ci/run); without it this test FAILS with a message.
+Chromium is a prerequisite (``helpers.paths.require``): without it this test fails under
+``CI=true`` (where .ci/run installs it) and skips with the install command elsewhere.
 ``AGV_SAVE_SCREENSHOT=1`` also writes the screenshot to docs/img/live_screenshot.png.
 """
 from __future__ import annotations

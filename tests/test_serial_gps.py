@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 
 import pytest
 import serial
-from helpers.paths import on_ci
+from helpers.paths import NMEA_LOG_DIR, nmea_log
 
 from agv_mpc.hw.nmea import checksum, parse_bytes
 from agv_mpc.hw.serial_gps import GpsSource, ReplayGpsSource, SerialGpsSource
 
-REPO = Path(__file__).resolve().parents[1]
-NMEA_DIR = REPO.parent / "shared" / "realdata" / "nmea"
-BT451 = NMEA_DIR / "ntpsec__gpsd__test__daemon__bt451.log"
-NL2008U = NMEA_DIR / "ntpsec__gpsd__test__daemon__nl2008u.log"
+BT451 = NMEA_LOG_DIR / "ntpsec__gpsd__test__daemon__bt451.log"
+NL2008U = NMEA_LOG_DIR / "ntpsec__gpsd__test__daemon__nl2008u.log"
 
 pytestmark = pytest.mark.skipif(not hasattr(os, "openpty"), reason="needs POSIX pseudo-terminals")
 
@@ -235,11 +232,10 @@ def test_raw_log_write_failure_does_not_stop_the_gps(pty):
     src.close()
 
 
-@pytest.mark.skipif(not BT451.is_file() and not on_ci(),
-                                reason="real NMEA logs not beside the repo (CI=true fails instead)")
-@pytest.mark.parametrize("path", [BT451, NL2008U])
+@pytest.mark.parametrize("path", [BT451, NL2008U], ids=lambda p: p.name.split("__")[-1])
 @pytest.mark.parametrize("chunk", [1, 13, 4096])
 def test_replay_of_real_logs_matches_offline_parse(path, chunk):
+    path = nmea_log(path.name)          # fails under CI=true, skips elsewhere, when absent
     expected, stats = parse_bytes(path.read_bytes())
     clock = FakeClock(7.0)
     src = ReplayGpsSource(path, chunk_size=chunk, clock=clock)

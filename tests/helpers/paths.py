@@ -32,8 +32,17 @@ def require(ok: bool, what: str) -> None:
     pytest.skip(what)
 
 
+NMEA_LOG_DIR = SHARED_DIR / "realdata" / "nmea"
+"""The gpsd regression captures (``shared/realdata/nmea``)."""
+
+
 def shared_path(*parts: str) -> Path:
     """A path inside ``<repo>/../shared``; fails or skips the test (see ``require``) when absent."""
     path = SHARED_DIR.joinpath(*parts)
     require(path.exists(), f"shared data not found at {path} (expected beside the repository)")
     return path
+
+
+def nmea_log(name: str) -> Path:
+    """One real NMEA log of ``shared/realdata/nmea``; fails or skips (``require``) when absent."""
+    return shared_path("realdata", "nmea", name)

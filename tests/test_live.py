@@ -247,7 +247,13 @@ def test_a_stuck_viewer_does_not_slow_a_simulation(spiral, truck, tmp_path):
         assert wait_until(lambda: len(srv.stats()["viewers"]) == 1)
         res = run_simulation(spiral, make_pd("pd", truck), truck, truck,
                              SimOptions(time_limit_s=60.0), live=srv, keep_series=False)
-        assert res.summary.realtime_factor > 20          # unpaced: far faster than real time
+        # unpaced and not held up by the stuck page: as fast as the same run with no live
+        # view, within a generous ratio on this machine (about 40x real time on an idle 2-core
+        # machine, so a fixed "> 20x" failed under load; pacing at 1x would be a ratio of ~0.03)
+        alone = run_simulation(spiral, make_pd("pd", truck), truck, truck,
+                               SimOptions(time_limit_s=60.0), keep_series=False)
+        assert res.summary.realtime_factor > 0.25 * alone.summary.realtime_factor, (
+            res.summary.realtime_factor, alone.summary.realtime_factor)
         assert srv.stats()["published"] == len(res.step_ms)
     finally:
         stuck.close()

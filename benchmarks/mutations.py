@@ -48,7 +48,7 @@ class MutationResult:
     """What the guarding tests made of one mutation."""
 
     mutation: Mutation
-    status: str           # caught | NOT CAUGHT | stale
+    status: str           # caught | NOT CAUGHT | stale | error | timeout
     seconds: float
     detail: str
 
@@ -193,12 +193,13 @@ def run_one(m: Mutation, repo: Path, pythonpath: str, timeout_s: float) -> Mutat
                               timeout=timeout_s)
         rc, tail = proc.returncode, (proc.stdout.strip().splitlines() or [""])[-1]
     except subprocess.TimeoutExpired:
-        rc, tail = -1, f"timed out after {timeout_s:.0f} s (counted as caught)"
+        rc, tail = -1, f"timed out after {timeout_s:.0f} s"
     finally:
         target.write_text(original)
-    status = "caught" if rc != 0 else "NOT CAUGHT"
-    if rc in (4, 5):      # usage error / no tests collected: the test ids are wrong
-        status = "stale"
+    # Only a failing test (pytest exit 1) is a catch. Exit 2/3 is a collection or internal
+    # error (the mutation broke an import, say: no test looked at the fault), 4/5 wrong test
+    # ids, and a timeout may be the machine's load: none of them is counted as caught.
+    status = {0: "NOT CAUGHT", 1: "caught", 4: "stale", 5: "stale", -1: "timeout"}.get(rc, "error")
     return MutationResult(m, status, time.monotonic() - t0, tail)
 
 

@@ -55,10 +55,11 @@ def test_conversions_are_the_exact_definitions():
     assert KNOT_MPS == 1852 / 3600 and KMH_MPS == 1 / 3.6
 
 
-# the wrap idiom in any of its spellings: (a + pi) % (2 pi) - pi, fmod(.. pi ..),
-# atan2(sin a, cos a), % tau
-_WRAP = re.compile(r"%\s*\(?\s*(2(\.0)?\s*\*\s*(math\.|np\.|numpy\.)?pi|(math\.)?tau|TWO_PI)\b"
-                   r"|fmod\([^)\n]*pi|atan2\(\s*(math\.|np\.)?sin\(")
+# the wrap idiom in any of its spellings: (a + pi) % (2 pi) - pi, fmod / np.mod / remainder
+# with pi, atan2(sin a, cos a) (math, numpy's arctan2, CasADi's ca.atan2), % tau
+_WRAP = re.compile(r"%\s*\(?\s*(2(\.0)?\s*\*\s*(\w+\.)?pi|(\w+\.)?tau|TWO_PI)\b"
+                   r"|\b(fmod|remainder|mod)\([^\n]*(pi|PI|tau)\b"
+                   r"|\b(atan2|arctan2)\(\s*(\w+\.)?sin\(")
 
 
 def test_no_copy_of_the_wrap_idiom_outside_the_units_module():
@@ -70,6 +71,12 @@ def test_no_copy_of_the_wrap_idiom_outside_the_units_module():
     assert _WRAP.search("h = (h + math.pi) % (2 * math.pi) - math.pi")   # the grep works
     assert _WRAP.search("a = math.fmod(a + math.pi, 2.0 * math.pi)")
     assert _WRAP.search("(a + np.pi) % (2 * np.pi) - np.pi")
+    # spellings the first version of the grep missed
+    for idiom in ("np.arctan2(np.sin(a), np.cos(a))", "ca.atan2(ca.sin(a), ca.cos(a))",
+                  "math.remainder(a, 2 * math.pi)", "np.mod(a + np.pi, TWO_PI) - np.pi",
+                  "math.fmod(float(a) + math.pi, math.tau)", "(a + ca.pi) % (2 * ca.pi)"):
+        assert _WRAP.search(idiom), idiom
+    assert not _WRAP.search("deg, rem = divmod(total, 60 * scale)")
 
 
 _CONSTANTS = re.compile(r"(?<![\d.])(0\.3048|0\.44704|1852(\.0)?|1609\.344|9\.81|9\.80665)(?!\d)")

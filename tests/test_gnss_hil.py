@@ -1,6 +1,6 @@
 """``agv hil --gps-profile`` (issue 20): the simulated truck emulates four receivers and the
-unchanged runtime completes Riverside with each (pd at time scale 10; mpc, whose cycles take
-longer than the 5 ms of wall time a period has at scale 10, at scale 2 for one profile).
+unchanged runtime completes Riverside with each, with pd (time scale 10) and with mpc (whose
+cycles take longer than the 5 ms of wall time a period has at scale 10: time scale 2).
 
 Each run's raw NMEA is replayed too: the replay's cycle count is exact (no wall clock), so
 the 10 Hz profile is checked to give two cycles per epoch there.
@@ -82,7 +82,20 @@ def test_dual_antenna_profile_gives_a_heading_every_epoch(tmp_path):
     assert g["heading_epochs"] >= g["position_epochs"] - 1 > 1000
 
 
-def test_mpc_completes_riverside_with_gga10_rmc1(tmp_path):
-    s, _ = hil(tmp_path, "gga10-rmc1", controller="mpc", scale="2")
-    assert s["runtime"]["fix_rate_hz"] == pytest.approx(10.0, rel=0.05)
-    assert s["runtime"]["predict_cycles"] > 0.5 * s["runtime"]["fixes_used"]   # live: wall-clock bound
+@pytest.mark.slow
+@pytest.mark.parametrize("profile", ["thesis", "gga10-rmc1", "rtk", "dual-antenna"])
+def test_mpc_completes_riverside_with_each_profile(tmp_path, profile):
+    """Issue 20's "Done when": HIL with each --gps-profile completes Riverside with mpc too
+    (``hil`` asserts completion, 9/9 waypoints and the profile the truck emulated)."""
+    s, _ = hil(tmp_path, profile, controller="mpc", scale="2")
+    rt = s["runtime"]
+    g = rt["gnss"]
+    if profile == "gga10-rmc1":
+        assert rt["fix_rate_hz"] == pytest.approx(10.0, rel=0.05)
+        assert rt["predict_cycles"] > 0.5 * rt["fixes_used"]   # live: wall-clock bound
+    else:
+        assert rt["fix_rate_hz"] == pytest.approx(20.0, rel=0.05)
+    if profile == "rtk":
+        assert g["fix_types"] == {"rtk_fixed": g["position_epochs"]}
+    if profile == "dual-antenna":
+        assert g["heading_epochs"] >= g["position_epochs"] - 1 > 1000

@@ -1,8 +1,9 @@
-"""The vehicle runtime: GPS fixes in, DAQ volts out, one control cycle per fix.
+"""The vehicle runtime: GPS fixes in, DAQ volts out, a control cycle every ``[run] control_period_s``.
 
 Like the thesis's ``run_truck`` (appendix C: read the GPS, run ``control``, write the two
-DAQ channels, talk to the avoidance process over pipes), the loop steps on each new GPS fix,
-and it runs the same loop body as the simulator (``sim.loop.ControlLoop.cycle``: shared
+DAQ channels, talk to the avoidance process over pipes), the loop steps on the GPS fixes (a
+20 Hz receiver: the thesis's one cycle per fix; a slower one: prediction cycles between its
+epochs, issue 20), and it runs the same loop body as the simulator (``sim.loop.ControlLoop.cycle``: shared
 estimator -> controller -> supervisor). What the 2006 code did not have is here:
 
 * the GPS source is polled every few milliseconds (``select`` on the serial port when there

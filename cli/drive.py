@@ -29,6 +29,8 @@ import signal
 import sys
 from pathlib import Path
 
+from agv_mpc.cli.argtypes import float_in, int_in, is_stdio
+
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="agv drive", description=__doc__,
@@ -36,18 +38,19 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--config", required=True, help="drive configuration TOML (hw/configs/*.toml)")
     ap.add_argument("--engage", action="store_true",
                     help="engage once a course, a fix and enough good fixes are in")
-    ap.add_argument("--json", help="write the summary JSON here too")
+    ap.add_argument("--json", help="write the summary JSON here too ('-': standard output)")
     ap.add_argument("--out", help="run directory (default: run.log_dir/<UTC time>)")
     ap.add_argument("--replay", help="replay a recorded raw NMEA log (null DAQ, no avoidance)")
-    ap.add_argument("--engage-at", type=float, default=None, metavar="T",
+    ap.add_argument("--engage-at", type=float_in(0.0, unit="s"), default=None, metavar="T",
                     help="engage after the cycle at controller time T (replay a run that was "
-                         "engaged by hand: T = its summary's engaged_at_s)")
+                         "engaged by hand: T = its summary's engaged_at_s; T >= 0)")
     ap.add_argument("--console", action="store_true",
                     help="read engage/reset/stop/quit commands from standard input")
     ap.add_argument("--live", action="store_true", help="serve the live view (docs/live.md)")
     ap.add_argument("--live-host", default="127.0.0.1",
                     help="address of the live view (default loopback; elsewhere prints a warning)")
-    ap.add_argument("--live-port", type=int, default=0, help="port of the live view (0 = pick)")
+    ap.add_argument("--live-port", type=int_in(0, 65535), default=0,
+                    help="port of the live view, in [0, 65535] (0 = pick)")
     ap.add_argument("--live-tuning", action="store_true",
                     help="allow live gain changes from the page (off by default on the vehicle)")
     ap.add_argument("--live-protocol", choices=("browser", "foxglove"), default="browser",
@@ -161,7 +164,9 @@ def main(argv: list[str]) -> int:
         if server is not None:
             server.close()
     text = json.dumps(summary, indent=2)
-    for path in [out / "summary.json"] + ([Path(args.json)] if args.json else []):
+    if is_stdio(args.json):
+        print(text, flush=True)
+    for path in [out / "summary.json"] + ([Path(args.json)] if args.json and not is_stdio(args.json) else []):
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             _write_atomic(path, text + "\n")

@@ -19,6 +19,8 @@ import re
 import sys
 from pathlib import Path
 
+from agv_mpc.cli.argtypes import STDIO, int_in, write_text
+
 PROG = "agv export"
 
 
@@ -28,10 +30,12 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("run_dir", nargs="?", metavar="RUN_DIR", help="run directory with log.csv")
     ap.add_argument("--course", help="course (bundled name or .rddf file); default: the run's")
     ap.add_argument("--mcap", metavar="FILE", help="write the run as MCAP (Foxglove)")
-    ap.add_argument("--geojson", metavar="FILE", help="write waypoints, corridor (and track) as GeoJSON")
-    ap.add_argument("--gpx", metavar="FILE", help="write waypoints, route (and track) as GPX 1.1")
-    ap.add_argument("--every", type=int, default=1, metavar="N",
-                    help="keep every N-th log row on the maps' track (default 1)")
+    ap.add_argument("--geojson", metavar="FILE",
+                    help="write waypoints, corridor (and track) as GeoJSON ('-': standard output)")
+    ap.add_argument("--gpx", metavar="FILE",
+                    help="write waypoints, route (and track) as GPX 1.1 ('-': standard output)")
+    ap.add_argument("--every", type=int_in(1), default=1, metavar="N",
+                    help="keep every N-th log row on the maps' track, N >= 1 (default 1)")
     return ap
 
 
@@ -167,8 +171,11 @@ def main(argv: list[str]) -> int:
     if not (args.mcap or args.geojson or args.gpx):
         print(f"{PROG}: nothing to do: give --mcap, --geojson or --gpx", file=sys.stderr)
         return 2
-    if args.every < 1:
-        print(f"{PROG}: --every must be >= 1", file=sys.stderr)
+    if args.geojson == STDIO and args.gpx == STDIO:
+        print(f"{PROG}: only one of --geojson, --gpx can be '-' (standard output)", file=sys.stderr)
+        return 2
+    if args.mcap == STDIO:
+        print(f"{PROG}: --mcap needs a file (MCAP is binary; '-' is not supported)", file=sys.stderr)
         return 2
     run_dir = Path(args.run_dir) if args.run_dir else None
     if run_dir is None and args.mcap:
@@ -217,10 +224,9 @@ def main(argv: list[str]) -> int:
         if not file:
             continue
         try:
-            Path(file).parent.mkdir(parents=True, exist_ok=True)
-            Path(file).write_text(make())
+            where = write_text(file, make())          # '-': standard output
         except OSError as exc:
             print(f"{PROG}: cannot write {file}: {exc}", file=sys.stderr)
             return 2
-        print(f"{PROG}: wrote {file}", file=sys.stderr)
+        print(f"{PROG}: wrote {where}", file=sys.stderr)
     return 0

@@ -18,6 +18,7 @@ import os
 import sys
 from pathlib import Path
 
+from agv_mpc.cli.argtypes import float_in, int_in
 from agv_mpc.hw.nmea import (
     DEFAULT_MAX_LENGTH,
     DEFAULT_MIN_COURSE_SPEED_MPS,
@@ -110,13 +111,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write the JSON summary here ('-': stdout only, human line on stderr)")
     p.add_argument("--csv", type=_path_or_stdio, metavar="OUT",
                    help="write the track here (the folder must exist; '-': stdout)")
-    p.add_argument("--max-length", type=int, default=DEFAULT_MAX_LENGTH,
-                   help=f"longest accepted sentence in characters (default {DEFAULT_MAX_LENGTH}; NMEA says 80)")
-    p.add_argument("--no-valid-after", type=int, default=DEFAULT_NO_VALID_AFTER,
-                   help="bad lines in a row that raise the no-valid-NMEA flag")
-    p.add_argument("--min-course-speed", type=float, default=DEFAULT_MIN_COURSE_SPEED_MPS,
-                   metavar="MPS", help="course is unknown below this speed (m/s)")
-    p.add_argument("--position-tolerance", type=float, default=DEFAULT_POSITION_TOLERANCE_M,
+    p.add_argument("--max-length", type=int_in(10, unit="characters"), default=DEFAULT_MAX_LENGTH,
+                   help=f"longest accepted sentence in characters, >= 10 (default {DEFAULT_MAX_LENGTH}; "
+                        "NMEA says 80)")
+    p.add_argument("--no-valid-after", type=int_in(1, unit="lines"), default=DEFAULT_NO_VALID_AFTER,
+                   help="bad lines in a row that raise the no-valid-NMEA flag, >= 1")
+    p.add_argument("--min-course-speed", type=float_in(0.0, unit="m/s"),
+                   default=DEFAULT_MIN_COURSE_SPEED_MPS,
+                   metavar="MPS", help="course is unknown below this speed (m/s, >= 0)")
+    p.add_argument("--position-tolerance", type=float_in(0.0, unit="m", lo_open=True),
+                   default=DEFAULT_POSITION_TOLERANCE_M,
                    metavar="M", help="positions of one epoch further apart than this make it conflicting "
                                      f"(default {DEFAULT_POSITION_TOLERANCE_M:g} m)")
     return p
@@ -136,8 +140,6 @@ def main(argv: list[str] | None = None) -> int:
         return _usage("--json - and --csv - cannot both use stdout")
     if isinstance(args.csv, Path) and not args.csv.parent.is_dir():
         return _usage(f"--csv {args.csv}: folder {args.csv.parent} does not exist")
-    if not math.isfinite(args.position_tolerance) or args.position_tolerance <= 0:
-        return _usage(f"--position-tolerance must be a positive number of metres, not {args.position_tolerance}")
     try:
         data = sys.stdin.buffer.read() if args.file == STDIO else args.file.read_bytes()
     except OSError as exc:

@@ -41,7 +41,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from agv_mpc.cli.argtypes import int_in
+from agv_mpc.cli.argtypes import MAX_WAYPOINTS, POSITIVE_SECONDS, SEED, float_in, int_in
 
 READY_TIMEOUT_S = 60.0
 
@@ -51,34 +51,38 @@ def build_parser() -> argparse.ArgumentParser:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--course", required=True, help="bundled course name or an .rddf file")
     ap.add_argument("--controller", required=True, help="controller name (as for agv sim)")
-    ap.add_argument("--time-scale", type=float, default=1.0,
-                    help="run the simulated truck K times faster than real time")
-    ap.add_argument("--json", help="write the summary JSON here")
+    ap.add_argument("--time-scale", type=float_in(0.01, 100.0), default=1.0,
+                    metavar="K", help="run the simulated truck K times faster than real time, "
+                                      "in [0.01, 100]")
+    ap.add_argument("--json", help="write the summary JSON here ('-': standard output, the "
+                                   "one-line summary then on standard error)")
     ap.add_argument("--out", help="run directory (default: a temporary one, removed)")
     ap.add_argument("--vehicle", help="vehicle TOML the controller uses")
     ap.add_argument("--plant-vehicle", help="vehicle TOML of the simulated truck (default: --vehicle)")
     ap.add_argument("--config", help="controller configuration TOML")
-    ap.add_argument("--max-waypoints", type=int, default=None)
-    ap.add_argument("--time-limit", type=float, default=None,
-                    help="simulated seconds after the controller connected")
+    ap.add_argument("--max-waypoints", type=MAX_WAYPOINTS, default=None, metavar="N",
+                    help="drive only the first N >= 2 waypoints (more than the course: all)")
+    ap.add_argument("--time-limit", type=POSITIVE_SECONDS, default=None,
+                    help="simulated seconds after the controller connected, > 0")
     ap.add_argument("--gps-noise", action="store_true", help="the simulator's GPS noise model")
     ap.add_argument("--gps-profile", default="thesis", choices=("thesis", "gga10-rmc1", "rtk", "dual-antenna"),
                     help="the receiver the truck emulates (docs/gps.md): thesis = RMC+GGA at 20 Hz; "
                          "gga10-rmc1 = GGA 10 Hz, RMC 1 Hz; rtk = RTK fixed + GST; dual-antenna = + HDT")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=SEED, default=0, help="seed of the GPS noise, >= 0")
     ap.add_argument("--realtime-priority", type=int_in(0, 99), default=0, metavar="N",
                     help="SCHED_FIFO priority 1..99 of the runtime and the truck ([run] "
                          "realtime_priority; needs CAP_SYS_NICE); 0 = normal scheduling")
     ap.add_argument("--start-utc", default=None, help="simulated UTC start (ISO 8601)")
-    ap.add_argument("--gps-timeout", type=float, default=0.5,
-                    help="safety.gps_timeout_s in simulated seconds (wall: divided by K)")
-    ap.add_argument("--baud", type=int, default=115200)
-    ap.add_argument("--avoidance-port", type=int, default=None, metavar="PORT",
+    ap.add_argument("--gps-timeout", type=POSITIVE_SECONDS, default=0.5,
+                    help="safety.gps_timeout_s in simulated seconds, > 0 (wall: divided by K)")
+    ap.add_argument("--baud", type=int_in(1), default=115200, help="serial speed, >= 1")
+    ap.add_argument("--avoidance-port", type=int_in(1, 65534), default=None, metavar="PORT",
                     help="take avoidance requests on loopback PORT (state sent to PORT + 1; "
                          "signed with the run's key, whose file is printed)")
     ap.add_argument("--live", action="store_true", help="serve the live view of the drive (docs/live.md)")
     ap.add_argument("--live-host", default="127.0.0.1")
-    ap.add_argument("--live-port", type=int, default=0)
+    ap.add_argument("--live-port", type=int_in(0, 65535), default=0,
+                    help="port of the live view, in [0, 65535] (0 = pick)")
     ap.add_argument("--no-tuning", action="store_true", help="no live gain changes from the page")
     ap.add_argument("--live-protocol", choices=("browser", "foxglove"), default="browser",
                     help="with --live: browser page or Foxglove WebSocket (extra [live-foxglove])")
@@ -160,21 +164,14 @@ def _stop_truck(proc: subprocess.Popen, pgid: int, wait_s: float) -> str:
 
 def main(argv: list[str]) -> int:
     args = build_parser().parse_args(argv)
-    k = args.time_scale
-    if not 0.01 <= k <= 100:
-        print("agv hil: --time-scale must be in [0.01, 100]", file=sys.stderr)
-        return 2
+    k = args.time_scale                  # in [0.01, 100]: checked by argparse
     from agv_mpc.cli.export import live_extra_error, mcap_extra_error
     why = (mcap_extra_error("agv hil") if args.mcap else None) or (
         live_extra_error("agv hil") if args.live and args.live_protocol == "foxglove" else None)
     if why:
         print(why, file=sys.stderr)
         return 2
-    ap_port = args.avoidance_port
-    if ap_port is not None and not 0 < ap_port < 65535:
-        print("agv hil: --avoidance-port must be in 1..65534 (the state goes to PORT + 1)",
-              file=sys.stderr)
-        return 2
+    ap_port = args.avoidance_port        # in [1, 65534]: the state goes to PORT + 1
     from agv_mpc.cli import drive as drive_cmd
     from agv_mpc.hw.config import config_from_dict, dump_config
     from agv_mpc.hw.link_auth import write_key_file
@@ -188,6 +185,15 @@ def main(argv: list[str]) -> int:
     except FileNotFoundError as exc:
         print(f"agv hil: {exc}", file=sys.stderr)
         return 2
+    if args.max_waypoints is not None:   # more than the course: all of it, said on stderr
+        from agv_mpc.cli.argtypes import keep_waypoints
+        from agv_mpc.models.course import load_course
+        from agv_mpc.models.rddf import RddfError
+        try:
+            keep_waypoints(load_course(ref), args.max_waypoints, "agv hil")
+        except (RddfError, OSError, ValueError) as exc:
+            print(f"agv hil: {exc}", file=sys.stderr)
+            return 2
     keep = args.out is not None
     out = Path(args.out).resolve() if keep else Path(tempfile.mkdtemp(prefix="agv-hil-out-"))
     out.mkdir(parents=True, exist_ok=True)
@@ -345,8 +351,11 @@ def main(argv: list[str]) -> int:
     summary["out"] = str(out) if keep else None
     text = json.dumps(summary, indent=2)
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(text + "\n")
+        from agv_mpc.cli.argtypes import is_stdio, write_text
+        write_text(args.json, text + "\n")
+        human = sys.stderr if is_stdio(args.json) else sys.stdout
+    else:
+        human = sys.stdout
     if keep:
         (out / "summary.json").write_text(text + "\n")
     else:
@@ -358,7 +367,7 @@ def main(argv: list[str]) -> int:
           f"xtrack rms {rs.cross_track_rms_m:.2f} m max {rs.cross_track_max_m:.2f} m "
           f"NMEA {summary['nmea_sentences']} latency p50 {fmt(lat.get('p50'))} "
           f"p99 {fmt(lat.get('p99'))} max {fmt(lat.get('max'))} ms overruns {d.get('overruns')}"
-          + (f"  stop: {rs.stop_reason}" if rs.stop_reason else ""))
+          + (f"  stop: {rs.stop_reason}" if rs.stop_reason else ""), file=human)
     return 0 if completed and rc == 0 else 1
 
 

@@ -117,7 +117,7 @@ def main(argv: list[str] | None = None) -> int:
     from agv_mpc.sim.sensors import GpsModel, GpsNoise
 
     course = load_course(args.course)
-    if args.max_waypoints:
+    if args.max_waypoints and args.max_waypoints < course.n_waypoints:   # more: all of it
         course = course.truncated(args.max_waypoints)
     params = load_vehicle(args.vehicle)
     cal = DaqCalibration(**json.loads(args.calibration))

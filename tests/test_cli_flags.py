@@ -1,11 +1,14 @@
-"""Bad flag values of sim/bench/check/codegen/generate (issue 21): each one is refused at
+"""Bad flag values of every subcommand (issue 21): each one is refused at
 parse time with exit status 2, a message naming the flag and its allowed range, and no
 traceback. Faults guarded against: ``--delay -1`` and ``--max-waypoints 1`` raised deep in
 the run, ``--time-limit -5`` ran a 0 s run, ``--max-waypoints 0`` silently meant the whole
-course, ``bench --seeds 0`` / ``--jobs 0`` printed empty tables and exited 0."""
+course, ``bench --seeds 0`` / ``--jobs 0`` printed empty tables and exited 0; ``hil
+--max-waypoints 1`` printed the truck's traceback and ``hil --time-limit -5`` never ended,
+``gps --min-course-speed nan`` was taken."""
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import subprocess
 import sys
@@ -13,7 +16,7 @@ import sys
 import pytest
 
 from agv_mpc.benchmarks.conditions import CONDITIONS
-from agv_mpc.cli import bench, check, codegen, generate, sim, validate
+from agv_mpc.cli.main import COMMANDS
 from agv_mpc.cli.main import main as agv
 from agv_mpc.loop.controllers import CONTROLLERS
 
@@ -22,6 +25,10 @@ BENCH = ["bench", "--course", "square-spiral", "--controllers", "pd"]
 CHECK = ["check", "square-spiral"]
 CODEGEN = ["codegen", "--out", "unused-out"]
 GENERATE = ["generate", "--out", "unused-out"]
+HIL = ["hil", "--course", "square-spiral", "--controller", "pd"]
+DRIVE = ["drive", "--config", "unused.toml"]
+GPS = ["gps", "unused.nmea"]
+EXPORT = ["export", "--course", "riverside", "--geojson", "unused.geojson"]
 
 BAD = [
     (SIM, "--delay", "-1"), (SIM, "--delay", "nan"), (SIM, "--delay", "inf"),
@@ -36,6 +43,14 @@ BAD = [
     (CODEGEN, "--horizon", "0"), (CODEGEN, "--horizon", "100000"), (CODEGEN, "--windows", "0"),
     (CODEGEN, "--states", "0"), (CODEGEN, "--time-limit", "-5"), (CODEGEN, "--tolerance", "-1"),
     (GENERATE, "--count", "0"), (GENERATE, "--count", "-1"), (GENERATE, "--seed", "-1"),
+    (HIL, "--max-waypoints", "1"), (HIL, "--max-waypoints", "0"), (HIL, "--time-limit", "-5"),
+    (HIL, "--time-scale", "0"), (HIL, "--time-scale", "nan"), (HIL, "--seed", "-1"),
+    (HIL, "--gps-timeout", "0"), (HIL, "--baud", "0"), (HIL, "--avoidance-port", "65535"),
+    (HIL, "--live-port", "-1"),
+    (DRIVE, "--engage-at", "-1"), (DRIVE, "--live-port", "70000"),
+    (GPS, "--max-length", "5"), (GPS, "--no-valid-after", "0"), (GPS, "--min-course-speed", "nan"),
+    (GPS, "--position-tolerance", "0"),
+    (EXPORT, "--every", "0"),
 ]
 
 
@@ -70,9 +85,11 @@ def test_the_installed_command_prints_no_traceback(cmd, tmp_path):
     assert "Traceback" not in proc.stderr and cmd[-2] in proc.stderr
 
 
-@pytest.mark.parametrize("module", [sim, bench, check, codegen, generate, validate])
-def test_no_numeric_flag_is_a_bare_int_or_float(module):
-    """Every numeric flag goes through a range-checking type (cli/argtypes.py)."""
+@pytest.mark.parametrize("name", sorted(COMMANDS))
+def test_no_numeric_flag_is_a_bare_int_or_float(name):
+    """Every numeric flag of every subcommand goes through a range-checking type
+    (cli/argtypes.py)."""
+    module = importlib.import_module(COMMANDS[name][0])
     parser = module.build_parser() if hasattr(module, "build_parser") else module._parser()
     bare = [a.option_strings for a in parser._actions if a.type in (int, float)]
     assert bare == []

@@ -57,6 +57,23 @@ def test_course_geojson_round_trips_the_waypoints_and_validates(name, tmp_path):
     assert path == [p["geometry"]["coordinates"] for p in pts]
 
 
+def test_dash_writes_the_map_to_standard_output(tmp_path, capsys, monkeypatch):
+    """``--geojson -`` prints the GeoJSON (issue 21: '-' wherever a file is written); not a
+    file named '-'. Two maps cannot share standard output, and MCAP (binary) needs a file."""
+    monkeypatch.chdir(tmp_path)
+    f = tmp_path / "c.geojson"
+    assert export_cmd.main(["--course", "riverside", "--geojson", str(f)]) == 0
+    capsys.readouterr()
+    assert export_cmd.main(["--course", "riverside", "--geojson", "-"]) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out) == json.loads(f.read_text())
+    assert "wrote standard output" in cap.err and not (tmp_path / "-").exists()
+    assert export_cmd.main(["--course", "riverside", "--geojson", "-", "--gpx", "-"]) == 2
+    assert "only one of --geojson, --gpx" in capsys.readouterr().err
+    assert export_cmd.main(["--course", "riverside", "--mcap", "-"]) == 2
+    assert not (tmp_path / "-").exists()
+
+
 @pytest.mark.parametrize("name", ["riverside", "square-spiral"])
 def test_corridor_polygon_is_the_scorers_corridor(name):
     """Points well inside/outside by corridor_margin_m are inside/outside the polygon."""

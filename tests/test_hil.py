@@ -56,17 +56,19 @@ def _trace(path: Path) -> list[dict]:
         return [r for r in csv.DictReader(fh) if r["kind"] in ("fix", "dr")]
 
 
-def test_agv_hil_end_to_end_over_a_pty(tmp_path):
+def test_agv_hil_end_to_end_over_a_pty(tmp_path, capsys):
     course = _short_course(tmp_path / "short.rddf")
     out = tmp_path / "run"
-    proc = subprocess.run(
+    proc = subprocess.run(   # --json -: the summary on stdout; --max-waypoints above the course
         [sys.executable, "-m", "agv_mpc.cli", "hil", "--course", str(course), "--controller", "pd",
-         "--time-scale", "10", "--json", str(tmp_path / "s.json"), "--out", str(out),
+         "--time-scale", "10", "--json", "-", "--out", str(out), "--max-waypoints", "12",
          "--start-utc", "2006-06-15T23:59:50Z", "--gps-timeout", "1.5",   # 150 ms wall: CI load
          "--realtime-priority", "20"],                                     # SCHED_FIFO where permitted
         capture_output=True, text=True, timeout=180, cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr[-3000:]
-    s = json.loads((tmp_path / "s.json").read_text())
+    s = json.loads(proc.stdout)            # stdout is the JSON and nothing else (issue 21)
+    assert "completed=True" in proc.stderr and not (tmp_path / "-").exists()
+    assert "--max-waypoints 12: short has 3 waypoints; keeping the whole course" in proc.stderr
     assert s["runtime"]["realtime"]["requested_priority"] == 20       # granted or said why not
     rt_sched = s["runtime"]["realtime"]
     assert rt_sched["granted"] or "normal priority" in rt_sched["detail"] or "not available" in rt_sched["detail"]
@@ -93,9 +95,13 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path):
     assert {f.name for f in dataclasses.fields(RunSummary)} <= set(truck)
     # replaying the recorded raw NMEA gives the very same commands
     from agv_mpc.cli import drive as drive_cmd
+    capsys.readouterr()
     rc = drive_cmd.main(["--config", str(out / "hil-drive.toml"), "--replay",
-                         str(out / "drive" / "gps_raw.nmea"), "--out", str(tmp_path / "replay")])
+                         str(out / "drive" / "gps_raw.nmea"), "--out", str(tmp_path / "replay"),
+                         "--json", "-"])
     assert rc == 0
+    replayed = json.loads(capsys.readouterr().out)     # agv drive --json -: stdout
+    assert replayed == json.loads((tmp_path / "replay" / "summary.json").read_text())
     live, again = _trace(out / "drive" / "commands.csv"), _trace(tmp_path / "replay" / "commands.csv")
     assert len(live) == rt["fixes_used"] + rt["dead_reckoning_cycles"]
     # The replay must give the very same commands up to the first cycle that depends on the

@@ -87,3 +87,19 @@ def test_the_readme_steps_run_on_a_generated_course(tmp_path):
     assert f"wrote tables -> {Path('out/my-bench') / 'results.md'}" in err
     assert "paths_my_4.png" in err and "agv bench: 2/2 runs" in err
     assert "wrote out/my-mpc/" in outs["sim"].stderr
+
+
+def test_the_readme_key_names_every_table_the_job_prints():
+    """Every table ``agv bench`` prints (benchmarks/report.py METRICS) has a row in the README's
+    key, by its exact title. Fault guarded against: a new table (the time bound, the own
+    reference) that the key a newcomer reads does not explain."""
+    from agv_mpc.benchmarks.report import METRICS
+    text = (REPO / "README.md").read_text()
+    i = text.index("| figure (the table's title) | what it is |")
+    rows = []
+    for line in text[i:].splitlines()[2:]:
+        if not line.startswith("|"):
+            break
+        rows.append(line.strip("|").split(" | ")[0].strip())
+    missing = [title for _, title, _ in METRICS if not any(title in r for r in rows)]
+    assert missing == []

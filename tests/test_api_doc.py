@@ -45,3 +45,12 @@ def test_the_example_is_typed_and_uses_the_registry():
     # annotated assignments: the example shows the types a reader works with
     assert len(re.findall(r"^\w+: [\w\[\], .]+ =", code, re.M)) >= 4
     assert 'for name in ("mpc", "pd")' in code
+
+
+def test_the_api_page_lists_every_registered_controller():
+    """The page's registry row names every controller ``make_controller`` takes (a controller
+    added to the registry and missing here is one a reader never learns of)."""
+    from agv_mpc.loop.controllers import CONTROLLERS
+    text = (REPO / "docs" / "api.md").read_text()
+    (row,) = [ln for ln in text.splitlines() if ln.startswith("| `CONTROLLERS`")]
+    assert [n for n in CONTROLLERS if f"`{n}`" not in row] == []

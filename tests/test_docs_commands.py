@@ -44,7 +44,7 @@ def run_block(code: str, cwd: Path, shared: Path) -> subprocess.CompletedProcess
 
 def test_the_docs_have_tagged_commands():
     names = {doc for doc, _, _ in BLOCKS}
-    assert {"simulator.md", "courses.md"} <= names
+    assert {"simulator.md", "courses.md", "deploy.md"} <= names
 
 
 @pytest.mark.parametrize("doc,k,code", BLOCKS, ids=[f"{d}#{k}" for d, k, _ in BLOCKS])
@@ -55,6 +55,8 @@ def test_a_tagged_block_runs_from_an_empty_folder(doc, k, code, tmp_path, shared
     assert "Traceback" not in proc.stderr
     if doc == "simulator.md":
         check_simulator_table(tmp_path)
+    if doc == "deploy.md":
+        check_deploy_hil_figures(tmp_path)
     if doc == "courses.md":
         report = json.loads((tmp_path / "square-spiral-check.json").read_text())
         assert report["ok"] is True
@@ -88,3 +90,20 @@ def check_simulator_table(tmp: Path) -> None:
         assert cells[6] == f"{s['lat_accel_max_mps2']:.2f} m/s^2"
         for f in ("path", "speed", "errors", "commands"):
             assert (tmp / "img" / f"sim_{course}_pd_{f}.png").exists()
+
+
+def check_deploy_hil_figures(tmp: Path) -> None:
+    """docs/deploy.md's "HIL ...; sim ..." sentence: the sim figures are the command's own, and
+    the HIL figures (a run of over a minute, not repeated here) stay within 10 % of them.
+    Fault guarded against: the page's HIL figures left behind by a change of the code (issue 21:
+    6.30 m documented against 3.25 m)."""
+    text = " ".join((REPO / "docs" / "deploy.md").read_text().split())
+    m = re.search(r"HIL ([0-9.]+) s, cross-track rms ([0-9.]+) m, max ([0-9.]+) m; "
+                  r"sim ([0-9.]+) s, ([0-9.]+) m, ([0-9.]+) m", text)
+    assert m is not None
+    hil, doc_sim = [float(x) for x in m.groups()[:3]], m.groups()[3:]
+    s = json.loads((tmp / "out/deploy-sim.json").read_text())
+    sim = (s["time_s"], s["cross_track_rms_m"], s["cross_track_max_m"])
+    assert doc_sim == (f"{sim[0]:.1f}", f"{sim[1]:.2f}", f"{sim[2]:.2f}")
+    for h, v in zip(hil, sim):
+        assert abs(h - v) <= 0.10 * v, (hil, sim)

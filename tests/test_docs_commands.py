@@ -44,7 +44,7 @@ def run_block(code: str, cwd: Path, shared: Path) -> subprocess.CompletedProcess
 
 def test_the_docs_have_tagged_commands():
     names = {doc for doc, _, _ in BLOCKS}
-    assert {"simulator.md", "courses.md", "deploy.md"} <= names
+    assert {"simulator.md", "courses.md", "deploy.md", "model.md"} <= names
 
 
 @pytest.mark.parametrize("doc,k,code", BLOCKS, ids=[f"{d}#{k}" for d, k, _ in BLOCKS])
@@ -55,6 +55,8 @@ def test_a_tagged_block_runs_from_an_empty_folder(doc, k, code, tmp_path, shared
     assert "Traceback" not in proc.stderr
     if doc == "simulator.md":
         check_simulator_table(tmp_path)
+    if doc == "model.md":
+        check_validate_table(tmp_path)
     if doc == "deploy.md":
         check_deploy_hil_figures(tmp_path)
     if doc == "courses.md":
@@ -107,3 +109,37 @@ def check_deploy_hil_figures(tmp: Path) -> None:
     assert doc_sim == (f"{sim[0]:.1f}", f"{sim[1]:.2f}", f"{sim[2]:.2f}")
     for h, v in zip(hil, sim):
         assert abs(h - v) <= 0.10 * v, (hil, sim)
+
+
+def check_validate_table(tmp: Path) -> None:
+    """docs/model.md's ``agv validate`` table = the JSON the command just wrote (the headline
+    figures of each row). Fault guarded against: a model change that moves a figure the page
+    still prints."""
+    rows = {k: v[1] for k, v in _table_rows("model.md", "| check | ours | thesis / NOTES | note |").items()}
+    v = json.loads((tmp / "out/validate.json").read_text())
+    c = v["circle_radius_m"]
+    assert rows["Fig. 14: CG radius, dynamic model, Table 2, -30 deg, 0.5 m/s"] == (
+        f"**{c['dynamic_cg_m']:.3f} m** (simulated {c['simulated']['dynamic_cg_m']:.3f})")
+    assert rows["CG radius, kinematic model (tan delta)"] == f"{c['kinematic_cg_m']:.3f} m"
+    assert rows["CG radius, blended model"] == f"{c['blended_cg_m']:.3f} m"
+    assert rows["eq. 20 front-axle radius L / sin 30 deg"] == f"{c['eq20_front_axle_m']:.3f} m"
+    t2, truck = v["circle_radius_vs_speed"]["table2"], v["circle_radius_vs_speed"]["truck"]
+    assert rows["Table 2 understeer gradient / critical speed"].startswith(
+        f"{t2['understeer_gradient_deg_per_g']:.2f} deg/g, **{t2['critical_speed_mps']:.2f} m/s**")
+    assert rows["default truck understeer gradient"] == (
+        f"+{truck['understeer_gradient_deg_per_g']:.2f} deg/g, no critical speed")
+    assert truck["critical_speed_mps"] is None
+    eq = v["equilibrium_speed_mps_at_75Nm"]
+    assert rows["eq. 35 equilibrium at 75 N m, rho 1.2"] == (
+        f"**{eq['model_mps']:.3f} m/s** (model root) = {eq['eq35_closed_form_mps']:.3f} "
+        "(closed form, corrected)")
+    den = v["heading_tf_23mps"]["den"]
+    assert rows["eq. 25 denominator (corrected eq. 15-16)"] == (
+        f"z^3 - {-den[1]:.4f} z^2 + {den[2]:.4f} z - {-den[3]:.4f}")
+    h = v["heading_tf_23mps"]
+    assert rows["eq. 25 step overshoot"] == (
+        f"{h['step_overshoot_pct']:.0f} % (printed sign: {h['printed_sign']['step_overshoot_pct']:.0f} %)")
+    tr = v["open_loop_table3"]["truck"]
+    assert rows["Table 3, default truck, 40 s, with the standstill creep (the model)"] == (
+        f"N {tr['final_north_m']:.2f} m, E {tr['final_east_m']:.2f} m, heading "
+        f"{tr['final_heading_deg']:.1f} deg, {tr['final_speed_mps']:.2f} m/s")

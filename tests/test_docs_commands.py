@@ -44,7 +44,7 @@ def run_block(code: str, cwd: Path, shared: Path) -> subprocess.CompletedProcess
 
 def test_the_docs_have_tagged_commands():
     names = {doc for doc, _, _ in BLOCKS}
-    assert {"simulator.md", "courses.md", "deploy.md", "model.md"} <= names
+    assert {"simulator.md", "courses.md", "deploy.md", "model.md", "ecosystem.md"} <= names
 
 
 @pytest.mark.parametrize("doc,k,code", BLOCKS, ids=[f"{d}#{k}" for d, k, _ in BLOCKS])
@@ -55,6 +55,8 @@ def test_a_tagged_block_runs_from_an_empty_folder(doc, k, code, tmp_path, shared
     assert "Traceback" not in proc.stderr
     if doc == "simulator.md":
         check_simulator_table(tmp_path)
+    if doc == "ecosystem.md":
+        check_mcap_channel_summary(tmp_path)
     if doc == "model.md":
         check_validate_table(tmp_path)
     if doc == "deploy.md":
@@ -143,3 +145,26 @@ def check_validate_table(tmp: Path) -> None:
     assert rows["Table 3, default truck, 40 s, with the standstill creep (the model)"] == (
         f"N {tr['final_north_m']:.2f} m, E {tr['final_east_m']:.2f} m, heading "
         f"{tr['final_heading_deg']:.1f} deg, {tr['final_speed_mps']:.2f} m/s")
+
+
+def check_mcap_channel_summary(tmp: Path) -> None:
+    """docs/ecosystem.md's Riverside MCAP paragraph and channel table = the files just written.
+    Fault guarded against: a table left behind by a change of the run (it said 2269 rows
+    after the MPC became faster on Riverside: 2180)."""
+    from agv_mpc.sim.mcap_log import format_channel_summary, mcap_channel_summary
+    run = tmp / "out/riverside"
+    chans = mcap_channel_summary(run / "riverside.mcap")
+    text = (REPO / "docs" / "ecosystem.md").read_text()
+    assert format_channel_summary(chans) in text
+    s = json.loads((run / "summary.json").read_text())
+    rows = sum(1 for _ in (run / "log.csv").open()) - 1
+    flat = " ".join(text.split())
+    m = re.search(r"The run took ([0-9.]+) s of simulated time: (\d+) log rows, a ([0-9.]+) MB MCAP "
+                  r"\(the CSV is ([0-9.]+) MB\), (\d+) messages on (\d+) channels", flat)
+    assert m is not None
+    assert m.group(1) == f"{s['time_s']:.1f}" and int(m.group(2)) == rows
+    for size_mb, f in ((m.group(3), "riverside.mcap"), (m.group(4), "log.csv")):
+        assert abs(float(size_mb) - (run / f).stat().st_size / 1e6) <= 0.1, (f, size_mb)
+    assert (int(m.group(5)), int(m.group(6))) == (sum(c.messages for c in chans), len(chans))
+    again = mcap_channel_summary(run / "from-log.mcap")
+    assert f"except `/mpc/plan`: {sum(c.messages for c in again)} messages on {len(again)} channels" in flat

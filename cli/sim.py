@@ -213,9 +213,8 @@ def main(argv: list[str]) -> int:
         written = ["log.csv", "summary.json"]
         if not args.no_plots:
             written += ["path.png", "speed.png", "errors.png", "commands.png"]
-        if args.mcap:
-            written.append(str(args.mcap))
-        print(f"wrote {out}/: {', '.join(written)} (start with path.png)", file=sys.stderr)
+        hint = "" if args.no_plots else " (start with path.png)"   # no path.png without plots
+        print(f"wrote {out}/: {', '.join(written)}{hint}", file=sys.stderr)
     if server is not None:
         time.sleep(2.5 * server.interval_s + 0.1)   # let the pages get the last picture and "end"
         server.close()

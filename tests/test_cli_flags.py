@@ -153,3 +153,17 @@ def test_argtypes_accept_the_edges_of_their_ranges():
     assert POSITIVE_SECONDS("0.05") == 0.05
     with pytest.raises(argparse.ArgumentTypeError):
         POSITIVE_SECONDS("0")
+
+
+def test_sim_says_what_it_wrote_and_no_plot_it_did_not(tmp_path, capsys):
+    """``agv sim --out`` ends with what it wrote; with ``--no-plots`` it does not point the
+    reader at a path.png that is not there (issue 21: the job says where it wrote what)."""
+    course = _four_waypoint_course(tmp_path)
+    for extra, png in (([], True), (["--no-plots"], False)):
+        out = tmp_path / ("plots" if png else "no-plots")
+        assert _run(["sim", "--course", str(course), "--controller", "pd", "--out", str(out),
+                     *extra]) == 0
+        err = capsys.readouterr().err
+        (line,) = [ln for ln in err.splitlines() if ln.startswith(f"wrote {out}/")]
+        assert ("path.png" in line) == png == (out / "path.png").exists()
+        assert "log.csv, summary.json" in line

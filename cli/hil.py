@@ -47,10 +47,13 @@ READY_TIMEOUT_S = 60.0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="agv hil", description=__doc__,
-                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    from agv_mpc.loop.controllers import CONTROLLERS
+    ap = argparse.ArgumentParser(
+        prog="agv hil", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+        epilog="controllers:\n" + "\n".join(f"  {n:<14} {e.description}" for n, e in CONTROLLERS.items()))
     ap.add_argument("--course", required=True, help="bundled course name or an .rddf file")
-    ap.add_argument("--controller", required=True, help="controller name (as for agv sim)")
+    ap.add_argument("--controller", required=True, choices=list(CONTROLLERS), metavar="NAME",
+                    help=f"one of: {', '.join(CONTROLLERS)} (described below)")
     ap.add_argument("--time-scale", type=float_in(0.01, 100.0), default=1.0,
                     metavar="K", help="run the simulated truck K times faster than real time, "
                                       "in [0.01, 100]")

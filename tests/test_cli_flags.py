@@ -167,3 +167,17 @@ def test_sim_says_what_it_wrote_and_no_plot_it_did_not(tmp_path, capsys):
         (line,) = [ln for ln in err.splitlines() if ln.startswith(f"wrote {out}/")]
         assert ("path.png" in line) == png == (out / "path.png").exists()
         assert "log.csv, summary.json" in line
+
+
+def test_hil_refuses_an_unknown_controller_before_starting_the_truck(capsys, tmp_path,
+                                                                      monkeypatch):
+    """``agv hil --controller pdx`` is a usage error (exit 2, the known names listed) at parse
+    time; it started the truck and failed in agv drive with exit 1."""
+    monkeypatch.chdir(tmp_path)
+    assert _run(HIL[:-1] + ["pd-retunde"]) == 2
+    err = capsys.readouterr().err
+    assert "argument --controller" in err and "pd-retuned" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+    assert _run(["hil", "--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(name in out for name in CONTROLLERS)

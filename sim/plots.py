@@ -110,16 +110,34 @@ def tightest_section(course) -> tuple[float, float, float] | None:
     return float(c[0]), float(c[1]), float(size)
 
 
+WIDE_COURSE = 1.6          # east/north extent above which the map goes on top of the figure
+
+
 def map_figure(course, figsize=(12, 8.5)):
-    """(figure, map axes, zoom axes or None): the map on the left; on the right the legend
-    and, when the narrowest corridor is too thin to see on the map, a zoom panel under it
-    (beside the map, so that it never hides a part of the course)."""
+    """(figure, map axes, zoom axes or None). When the narrowest corridor is too thin to see
+    on the map, a zoom panel sits beside the map, never over it: for a tall or square course
+    the map on the left and the legend over the zoom on the right; for a wide one (a slalom
+    strung out east-west) the map on top and the legend and the zoom under it. The map's
+    share of the figure follows the course's shape, so an equal-aspect map fills it."""
     if tightest_section(course) is None:
         fig, ax = plt.subplots(figsize=(figsize[0] - 1, figsize[1]))
         return fig, ax, None
-    fig = plt.figure(figsize=figsize)
-    gs = fig.add_gridspec(2, 2, width_ratios=[2.6, 1.0], height_ratios=[1.0, 1.0], wspace=0.25)
-    ax = fig.add_subplot(gs[:, 0])
+    wps = course.waypoints_ne_m
+    pad = 2.0 * float(np.max(course.half_width_m))
+    aspect = (np.ptp(wps[:, 1]) + pad) / max(float(np.ptp(wps[:, 0])) + pad, 1e-9)
+    if aspect > WIDE_COURSE:
+        map_w = figsize[0] - 1.0
+        map_h = min(max(map_w / aspect, 2.5), figsize[1] - 4.0)
+        fig = plt.figure(figsize=(figsize[0], map_h + 4.6))
+        gs = fig.add_gridspec(2, 2, height_ratios=[map_h, 3.6], width_ratios=[1.2, 1.0],
+                              hspace=0.35)
+        ax = fig.add_subplot(gs[0, :])
+    else:
+        map_h = figsize[1] - 1.0
+        map_w = min(max(map_h * aspect, 2.0), figsize[0] - 4.5)
+        fig = plt.figure(figsize=(map_w + 4.8, figsize[1]))
+        gs = fig.add_gridspec(2, 2, width_ratios=[map_w, 3.8], wspace=0.3)
+        ax = fig.add_subplot(gs[:, 0])
     zoom = fig.add_subplot(gs[1, 1])
     return fig, ax, zoom
 
@@ -130,8 +148,13 @@ def map_legend(ax, zoom=None, fontsize: int = 8) -> None:
         outside_legend(ax, fontsize)
         return
     h, lab = ax.get_legend_handles_labels()
-    pos = zoom.get_position()
-    ax.figure.legend(h, lab, loc="upper left", bbox_to_anchor=(pos.x0 - 0.02, 0.93),
+    pos, map_pos = zoom.get_position(), ax.get_position()
+    if pos.y1 < map_pos.y0:          # the zoom under the map: the legend left of the zoom
+        ax.figure.legend(h, lab, loc="upper left", bbox_to_anchor=(map_pos.x0, pos.y1 + 0.02),
+                         fontsize=fontsize)
+        return
+    # top at the map's top: under the map's title, which may be wider than a tall map
+    ax.figure.legend(h, lab, loc="upper left", bbox_to_anchor=(pos.x0 - 0.02, map_pos.y1),
                      fontsize=fontsize)
 
 

@@ -116,12 +116,14 @@ def test_agv_hil_end_to_end_over_a_pty(tmp_path, capsys):
 
 def test_agv_hil_cleans_up_when_the_drive_fails(tmp_path):
     course = _short_course(tmp_path / "short.rddf")
+    bad = tmp_path / "bad-pd.toml"          # read by agv drive, after the truck started
+    bad.write_text("nonsense = 1\n")        # (an unknown controller is refused before that)
     proc = subprocess.run(
-        [sys.executable, "-m", "agv_mpc.cli", "hil", "--course", str(course), "--controller", "nope",
-         "--time-scale", "10", "--out", str(tmp_path / "run")],
+        [sys.executable, "-m", "agv_mpc.cli", "hil", "--course", str(course), "--controller", "pd",
+         "--config", str(bad), "--time-scale", "10", "--out", str(tmp_path / "run")],
         capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert proc.returncode != 0
-    assert "unknown controller" in proc.stderr
+    assert f"{bad}: unknown key(s) nonsense" in proc.stderr
     pid = int(proc.stderr.split("truck pid ")[1].split()[0])
     assert not _alive(pid)
     link = proc.stderr.split("(link ")[1].split(")")[0]

@@ -167,7 +167,10 @@ def write_mcap(prog: str, file: str, course, run_dir: Path | None = None, rows=N
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:     # --help (0) or a bad flag value (2): a status, as before
+        return int(exc.code or 0)
     if not (args.mcap or args.geojson or args.gpx):
         print(f"{PROG}: nothing to do: give --mcap, --geojson or --gpx", file=sys.stderr)
         return 2

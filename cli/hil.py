@@ -166,7 +166,10 @@ def _stop_truck(proc: subprocess.Popen, pgid: int, wait_s: float) -> str:
 
 
 def main(argv: list[str]) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:     # --help (0) or a bad flag value (2): a status, as before
+        return int(exc.code or 0)
     k = args.time_scale                  # in [0.01, 100]: checked by argparse
     from agv_mpc.cli.export import live_extra_error, mcap_extra_error
     why = (mcap_extra_error("agv hil") if args.mcap else None) or (

@@ -44,7 +44,7 @@ def run_block(code: str, cwd: Path, shared: Path) -> subprocess.CompletedProcess
 
 def test_the_docs_have_tagged_commands():
     names = {doc for doc, _, _ in BLOCKS}
-    assert {"simulator.md", "courses.md"} <= names
+    assert {"simulator.md", "courses.md", "deploy.md", "model.md", "ecosystem.md"} <= names
 
 
 @pytest.mark.parametrize("doc,k,code", BLOCKS, ids=[f"{d}#{k}" for d, k, _ in BLOCKS])
@@ -55,6 +55,12 @@ def test_a_tagged_block_runs_from_an_empty_folder(doc, k, code, tmp_path, shared
     assert "Traceback" not in proc.stderr
     if doc == "simulator.md":
         check_simulator_table(tmp_path)
+    if doc == "ecosystem.md":
+        check_mcap_channel_summary(tmp_path)
+    if doc == "model.md":
+        check_validate_table(tmp_path)
+    if doc == "deploy.md":
+        check_deploy_hil_figures(tmp_path)
     if doc == "courses.md":
         report = json.loads((tmp_path / "square-spiral-check.json").read_text())
         assert report["ok"] is True
@@ -88,3 +94,77 @@ def check_simulator_table(tmp: Path) -> None:
         assert cells[6] == f"{s['lat_accel_max_mps2']:.2f} m/s^2"
         for f in ("path", "speed", "errors", "commands"):
             assert (tmp / "img" / f"sim_{course}_pd_{f}.png").exists()
+
+
+def check_deploy_hil_figures(tmp: Path) -> None:
+    """docs/deploy.md's "HIL ...; sim ..." sentence: the sim figures are the command's own, and
+    the HIL figures (a run of over a minute, not repeated here) stay within 10 % of them.
+    Fault guarded against: the page's HIL figures left behind by a change of the code (issue 21:
+    6.30 m documented against 3.25 m)."""
+    text = " ".join((REPO / "docs" / "deploy.md").read_text().split())
+    m = re.search(r"HIL ([0-9.]+) s, cross-track rms ([0-9.]+) m, max ([0-9.]+) m; "
+                  r"sim ([0-9.]+) s, ([0-9.]+) m, ([0-9.]+) m", text)
+    assert m is not None
+    hil, doc_sim = [float(x) for x in m.groups()[:3]], m.groups()[3:]
+    s = json.loads((tmp / "out/deploy-sim.json").read_text())
+    sim = (s["time_s"], s["cross_track_rms_m"], s["cross_track_max_m"])
+    assert doc_sim == (f"{sim[0]:.1f}", f"{sim[1]:.2f}", f"{sim[2]:.2f}")
+    for h, v in zip(hil, sim):
+        assert abs(h - v) <= 0.10 * v, (hil, sim)
+
+
+def check_validate_table(tmp: Path) -> None:
+    """docs/model.md's ``agv validate`` table = the JSON the command just wrote (the headline
+    figures of each row). Fault guarded against: a model change that moves a figure the page
+    still prints."""
+    rows = {k: v[1] for k, v in _table_rows("model.md", "| check | ours | thesis / NOTES | note |").items()}
+    v = json.loads((tmp / "out/validate.json").read_text())
+    c = v["circle_radius_m"]
+    assert rows["Fig. 14: CG radius, dynamic model, Table 2, -30 deg, 0.5 m/s"] == (
+        f"**{c['dynamic_cg_m']:.3f} m** (simulated {c['simulated']['dynamic_cg_m']:.3f})")
+    assert rows["CG radius, kinematic model (tan delta)"] == f"{c['kinematic_cg_m']:.3f} m"
+    assert rows["CG radius, blended model"] == f"{c['blended_cg_m']:.3f} m"
+    assert rows["eq. 20 front-axle radius L / sin 30 deg"] == f"{c['eq20_front_axle_m']:.3f} m"
+    t2, truck = v["circle_radius_vs_speed"]["table2"], v["circle_radius_vs_speed"]["truck"]
+    assert rows["Table 2 understeer gradient / critical speed"].startswith(
+        f"{t2['understeer_gradient_deg_per_g']:.2f} deg/g, **{t2['critical_speed_mps']:.2f} m/s**")
+    assert rows["default truck understeer gradient"] == (
+        f"+{truck['understeer_gradient_deg_per_g']:.2f} deg/g, no critical speed")
+    assert truck["critical_speed_mps"] is None
+    eq = v["equilibrium_speed_mps_at_75Nm"]
+    assert rows["eq. 35 equilibrium at 75 N m, rho 1.2"] == (
+        f"**{eq['model_mps']:.3f} m/s** (model root) = {eq['eq35_closed_form_mps']:.3f} "
+        "(closed form, corrected)")
+    den = v["heading_tf_23mps"]["den"]
+    assert rows["eq. 25 denominator (corrected eq. 15-16)"] == (
+        f"z^3 - {-den[1]:.4f} z^2 + {den[2]:.4f} z - {-den[3]:.4f}")
+    h = v["heading_tf_23mps"]
+    assert rows["eq. 25 step overshoot"] == (
+        f"{h['step_overshoot_pct']:.0f} % (printed sign: {h['printed_sign']['step_overshoot_pct']:.0f} %)")
+    tr = v["open_loop_table3"]["truck"]
+    assert rows["Table 3, default truck, 40 s, with the standstill creep (the model)"] == (
+        f"N {tr['final_north_m']:.2f} m, E {tr['final_east_m']:.2f} m, heading "
+        f"{tr['final_heading_deg']:.1f} deg, {tr['final_speed_mps']:.2f} m/s")
+
+
+def check_mcap_channel_summary(tmp: Path) -> None:
+    """docs/ecosystem.md's Riverside MCAP paragraph and channel table = the files just written.
+    Fault guarded against: a table left behind by a change of the run (it said 2269 rows
+    after the MPC became faster on Riverside: 2180)."""
+    from agv_mpc.sim.mcap_log import format_channel_summary, mcap_channel_summary
+    run = tmp / "out/riverside"
+    chans = mcap_channel_summary(run / "riverside.mcap")
+    text = (REPO / "docs" / "ecosystem.md").read_text()
+    assert format_channel_summary(chans) in text
+    s = json.loads((run / "summary.json").read_text())
+    rows = sum(1 for _ in (run / "log.csv").open()) - 1
+    flat = " ".join(text.split())
+    m = re.search(r"The run took ([0-9.]+) s of simulated time: (\d+) log rows, a ([0-9.]+) MB MCAP "
+                  r"\(the CSV is ([0-9.]+) MB\), (\d+) messages on (\d+) channels", flat)
+    assert m is not None
+    assert m.group(1) == f"{s['time_s']:.1f}" and int(m.group(2)) == rows
+    for size_mb, f in ((m.group(3), "riverside.mcap"), (m.group(4), "log.csv")):
+        assert abs(float(size_mb) - (run / f).stat().st_size / 1e6) <= 0.1, (f, size_mb)
+    assert (int(m.group(5)), int(m.group(6))) == (sum(c.messages for c in chans), len(chans))
+    again = mcap_channel_summary(run / "from-log.mcap")
+    assert f"except `/mpc/plan`: {sum(c.messages for c in again)} messages on {len(again)} channels" in flat

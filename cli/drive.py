@@ -66,7 +66,7 @@ def main(argv: list[str]) -> int:
     except SystemExit as exc:     # --help (0) or a bad flag value (2): a status, as before
         return int(exc.code or 0)
     from agv_mpc.cli.export import live_extra_error, mcap_extra_error
-    why = (mcap_extra_error("agv drive") if args.mcap else None) or (
+    why = (mcap_extra_error("agv drive", args.mcap) if args.mcap else None) or (
         live_extra_error("agv drive") if args.live and args.live_protocol == "foxglove" else None)
     if why:
         print(why, file=sys.stderr)

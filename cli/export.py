@@ -43,8 +43,11 @@ class ExportError(Exception):
     """A usage or input problem: printed, exit status 2."""
 
 
-def mcap_extra_error(prog: str) -> str | None:
-    """The message for ``--mcap`` without the ``mcap`` extra (None when it is installed)."""
+def mcap_extra_error(prog: str, file: str | None = None) -> str | None:
+    """The message for ``--mcap FILE`` that cannot be written: ``-`` (MCAP is binary, not for a
+    terminal or a pipe) or no ``mcap`` extra installed (None when it can)."""
+    if file == STDIO:
+        return f"{prog}: --mcap needs a file (MCAP is binary; '-' is not supported)"
     from agv_mpc.sim.mcap_log import missing_extra
     why = missing_extra("mcap")
     return None if why is None else f"{prog}: --mcap needs the mcap extra: {why}"

@@ -172,7 +172,7 @@ def main(argv: list[str]) -> int:
         return int(exc.code or 0)
     k = args.time_scale                  # in [0.01, 100]: checked by argparse
     from agv_mpc.cli.export import live_extra_error, mcap_extra_error
-    why = (mcap_extra_error("agv hil") if args.mcap else None) or (
+    why = (mcap_extra_error("agv hil", args.mcap) if args.mcap else None) or (
         live_extra_error("agv hil") if args.live and args.live_protocol == "foxglove" else None)
     if why:
         print(why, file=sys.stderr)

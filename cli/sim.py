@@ -106,7 +106,7 @@ def main(argv: list[str]) -> int:
     except SystemExit as exc:       # --help (0) or a bad flag (2; argparse printed why)
         return int(exc.code or 0)
     from agv_mpc.cli.export import live_extra_error, mcap_extra_error
-    why = (mcap_extra_error("agv sim") if args.mcap else None) or (
+    why = (mcap_extra_error("agv sim", args.mcap) if args.mcap else None) or (
         live_extra_error("agv sim") if args.live and args.live_protocol == "foxglove" else None)
     if why:
         print(why, file=sys.stderr)

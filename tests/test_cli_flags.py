@@ -181,3 +181,15 @@ def test_hil_refuses_an_unknown_controller_before_starting_the_truck(capsys, tmp
     assert _run(["hil", "--help"]) == 0
     out = capsys.readouterr().out
     assert all(name in out for name in CONTROLLERS)
+
+
+@pytest.mark.parametrize("base", [SIM, DRIVE, HIL], ids=["sim", "drive", "hil"])
+def test_mcap_to_standard_output_is_refused_not_a_file_named_dash(base, capsys, tmp_path,
+                                                                   monkeypatch):
+    """``--mcap -`` (MCAP is binary) is exit 2 naming the flag before anything runs; it wrote a
+    file named ``-`` in the working folder (issue 21: '-' never names a file)."""
+    monkeypatch.chdir(tmp_path)
+    assert _run(base + ["--mcap", "-"]) == 2
+    err = capsys.readouterr().err
+    assert "--mcap needs a file" in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []

@@ -19,6 +19,8 @@ from matplotlib.patches import Circle, Polygon  # noqa: E402
 from agv_mpc.loop.metrics import ARRIVAL_RADIUS_M  # noqa: E402
 
 CORRIDOR_COLOUR = "0.88"
+# course marks in colours no controller line gets (matplotlib's tab10 cycle draws the runs)
+MARK_GREY = "0.35"
 RUNOUT_STYLE = dict(color="0.55", ls=":", lw=1.0)
 MAX_NUMBERED_WAYPOINTS = 60      # more than this: numbers every k-th waypoint
 
@@ -60,9 +62,9 @@ def draw_course(ax, course, circles: bool = True, numbers: bool = True,
             else "waypoints")
     if circles and n <= 400:
         for w in wps:
-            ax.add_patch(Circle((w[1], w[0]), ARRIVAL_RADIUS_M, fill=False, ec="tab:red", lw=0.6))
+            ax.add_patch(Circle((w[1], w[0]), ARRIVAL_RADIUS_M, fill=False, ec=MARK_GREY, lw=0.6))
         if legend_proxies:
-            ax.add_line(Line2D([], [], ls="none", marker="o", mfc="none", mec="tab:red", ms=7,
+            ax.add_line(Line2D([], [], ls="none", marker="o", mfc="none", mec=MARK_GREY, ms=7,
                                label=f"{ARRIVAL_RADIUS_M:g} m arrival circles"))
     if numbers:
         step = max(1, math.ceil(n / MAX_NUMBERED_WAYPOINTS))
@@ -84,9 +86,9 @@ def draw_course(ax, course, circles: bool = True, numbers: bool = True,
         if legend_proxies:
             ax.add_line(Line2D([], [], ls="none", marker=r"$\rightarrow$", color="k", ms=10,
                                label="direction of travel"))
-    ax.plot(wps[0, 1], wps[0, 0], marker="^", color="tab:green", ms=11, ls="none", mec="k",
+    ax.plot(wps[0, 1], wps[0, 0], marker="^", color="gold", ms=11, ls="none", mec="k",
             zorder=5, label="start (waypoint 0)")
-    ax.plot(wps[-1, 1], wps[-1, 0], marker="s", color="tab:red", ms=10, ls="none", mec="k",
+    ax.plot(wps[-1, 1], wps[-1, 0], marker="s", color="k", ms=9, ls="none", mec="w",
             zorder=5, label=f"finish (waypoint {n - 1})")
     ax.set_aspect("equal")
     ax.set_xlabel("East (m)")

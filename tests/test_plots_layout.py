@@ -61,3 +61,24 @@ def test_zoom_and_legend_sit_beside_the_map(points, name):
 def test_a_wide_course_fills_the_width_of_its_figure():
     b = _boxes(_course(WIDE, "wide"))
     assert b["map"].width > 0.6 * b["figure"].width      # 0.50 before
+
+
+def test_course_marks_share_no_colour_with_a_run_line():
+    """The start, the finish and the arrival circles are drawn in colours that no run line of
+    the benchmark's map gets (one of matplotlib's ten cycle colours per controller). Fault
+    guarded against: pure pursuit's red line among red arrival circles and a red finish, and
+    Stanley's green beside a green start, on the committed paths_riverside.png."""
+    from matplotlib.colors import to_rgb
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Circle
+
+    course = _course(WIDE, "wide")
+    fig, ax, _ = map_figure(course)
+    draw_course(ax, course)
+    runs = {to_rgb(f"C{i}") for i in range(10)}        # benchmarks/report.py: C0..C9
+    marks = {to_rgb(p.get_edgecolor()) for p in ax.patches if isinstance(p, Circle)}
+    for ln in ax.get_lines():
+        if isinstance(ln, Line2D) and ln.get_label().startswith(("start", "finish")):
+            marks.add(to_rgb(ln.get_color()))
+    plt.close(fig)
+    assert len(marks) >= 3 and not marks & runs, marks & runs

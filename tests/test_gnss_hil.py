@@ -82,12 +82,36 @@ def test_dual_antenna_profile_gives_a_heading_every_epoch(tmp_path):
     assert g["heading_epochs"] >= g["position_epochs"] - 1 > 1000
 
 
+PROFILES = ("thesis", "gga10-rmc1", "rtk", "dual-antenna")
+
+
+@pytest.fixture(scope="module")
+def mpc_runs(tmp_path_factory) -> dict:
+    """The four MPC runs at once: at time scale 2 each is paced by the wall clock (about 55 s
+    for Riverside) and uses well under half a core, so running them side by side costs one
+    run's wall time instead of four (the suite's ten-minute budget). Each outcome is kept and
+    checked by its own test below."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    def one(profile: str):
+        try:
+            return hil(tmp_path_factory.mktemp(f"mpc-{profile}"), profile, controller="mpc",
+                       scale="2")[0]
+        except AssertionError as exc:       # reported by that profile's test
+            return exc
+
+    with ThreadPoolExecutor(max_workers=len(PROFILES)) as pool:
+        return dict(zip(PROFILES, pool.map(one, PROFILES)))
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("profile", ["thesis", "gga10-rmc1", "rtk", "dual-antenna"])
-def test_mpc_completes_riverside_with_each_profile(tmp_path, profile):
+@pytest.mark.parametrize("profile", PROFILES)
+def test_mpc_completes_riverside_with_each_profile(mpc_runs, profile):
     """Issue 20's "Done when": HIL with each --gps-profile completes Riverside with mpc too
     (``hil`` asserts completion, 9/9 waypoints and the profile the truck emulated)."""
-    s, _ = hil(tmp_path, profile, controller="mpc", scale="2")
+    s = mpc_runs[profile]
+    if isinstance(s, AssertionError):
+        raise s
     rt = s["runtime"]
     g = rt["gnss"]
     if profile == "gga10-rmc1":

@@ -26,6 +26,15 @@ def _untimed(runs):
     return [{k: v for k, v in r.items() if k not in TIMING and not k.startswith("_")} for r in runs]
 
 
+def _untimed_tables(md: Path) -> list[str]:
+    """results.md's tables without the preamble (its command line names the executor and
+    the output) and the controller step-time tables (wall time differs)."""
+    sections = md.read_text().split("\n### ")[1:]
+    kept = [sec for sec in sections if not sec.startswith("controller step")]
+    assert len(kept) >= 6 and len(kept) == len(sections) - 2, [s.split("\n")[0] for s in sections]
+    return kept
+
+
 @pytest.fixture(scope="module")
 def cluster():
     """One LocalCluster of two worker processes for the module (start-up costs seconds)."""
@@ -45,7 +54,9 @@ def test_dask_on_a_two_worker_local_cluster_gives_the_local_json(tmp_path, capsy
     common = ["--course", "square-spiral", str(course), "--controllers", "pd",
               "--conditions", "nominal,noise", "--seeds", "1", "--max-waypoints", "4",
               "--jobs", "2", "--config", str(cfg)]
-    assert bench_main(common + ["--json", str(tmp_path / "local.json")]) == 0
+    assert bench_main(common + ["--json", str(tmp_path / "local.json"),
+                                "--out", str(tmp_path / "out-local")]) == 0
+    capsys.readouterr()
     # no --scheduler: agv bench starts a LocalCluster of --jobs 2 workers
     assert bench_main(common + ["--executor", "dask", "--json", str(tmp_path / "dask.json"),
                                 "--out", str(tmp_path / "out")]) == 0
@@ -56,7 +67,9 @@ def test_dask_on_a_two_worker_local_cluster_gives_the_local_json(tmp_path, capsy
     assert _untimed(remote) == _untimed(local)
     # the progress bar reached the total and the tables and plots were written as locally
     assert "4/4" in capsys.readouterr().err
-    assert (tmp_path / "out" / "results.md").exists()
+    # the same tables as the local pool's, but for the two of step time
+    assert _untimed_tables(tmp_path / "out" / "results.md") == \
+        _untimed_tables(tmp_path / "out-local" / "results.md")
     assert (tmp_path / "out" / "paths_square-spiral_4.png").exists()
 
 

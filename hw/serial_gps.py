@@ -177,6 +177,14 @@ class SerialGpsSource:
             return []
 
     def close(self) -> None:
+        if not self._closed:
+            # the last epoch is complete but still open (no later time closes it): close it
+            # so that the counts (epochs, velocity/heading epochs) include it; its fix, if it
+            # was not sent already, is not needed any more. The partial line is left alone.
+            try:
+                self._pipe.assembler.flush()
+            except Exception:  # noqa: BLE001 - close() must not raise; counts only
+                pass
         self._closed = True
         self._close_port()
         if self._log is not None and self._own_log:

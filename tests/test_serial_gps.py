@@ -265,3 +265,16 @@ def test_deliberate_reconnect_drops_the_partial_line():
     assert [f.time_utc_s for f in fixes] == [43200.0, 43201.0, 43202.0]
     assert src.stats.garbage == 1 and src.stats.consistent()
     src.close()
+
+
+def test_closing_the_port_closes_the_open_epoch_in_the_counts():
+    """The last epoch of a live run is complete but still open when the run ends (no next
+    time closes it): ``close()`` closes it, so the summary's ``gnss.epochs`` counts it like
+    ``position_epochs`` does (it ended one below: 2213 against 2214 in a HIL run)."""
+    src = SerialGpsSource("loop://", 4800, clock=FakeClock(5.0))
+    src.port.write(b"".join(epoch(i) for i in range(4)))
+    assert len(poll_until(src, 4)) == 4
+    src.close()
+    st = src.stats
+    assert st.fixes == 4 and st.epochs == 4
+    assert st.velocity_epochs == 4

@@ -13,7 +13,7 @@ import logging
 
 import numpy as np
 import pytest
-from helpers.mpc import build_concurrently, curved_course, run_closed_loop, straight_course
+from helpers.mpc import assert_one_cached_object, build_concurrently, curved_course, run_closed_loop, straight_course
 
 from agv_mpc.models.params import load_vehicle
 from agv_mpc.mpc import formulation, hpipm_ocp
@@ -174,11 +174,8 @@ def test_two_processes_building_the_solver_at_once(tmp_path):
             "f = h.ocp_solver(h.c_source('agv_hpipm_ocp_N4', nlp, sd, 50), 'agv_hpipm_ocp_N4'); "
             "assert f is not None; q = np.zeros(sd.nqp); q[:8] = 1.0; "
             "x, lx, lg, st = f(q); print(float(st[0]), float(np.sum(np.asarray(x))))")
-    outs = build_concurrently(code, tmp_path)
-    assert outs[0] == outs[1]
-    files = [f.name for f in tmp_path.iterdir()]
-    assert len([f for f in files if f.startswith("agv_hpipm_ocp_N4")]) == 1, files
-    assert not [f for f in files if f.startswith(".build-")], files
+    assert_one_cached_object(tmp_path, build_concurrently(code, tmp_path),
+                             lambda f: f.startswith("agv_hpipm_ocp_N4"))
 
 
 def test_the_c_build_of_the_default_config_generates_hpipm_ocp():

@@ -7,7 +7,7 @@ import logging
 import casadi as ca
 import numpy as np
 import pytest
-from helpers.mpc import build_concurrently, curved_course, run_closed_loop
+from helpers.mpc import assert_one_cached_object, build_concurrently, curved_course, run_closed_loop
 
 from agv_mpc.models.params import load_vehicle
 from agv_mpc.mpc import jit
@@ -81,8 +81,5 @@ def test_two_processes_building_the_same_object_at_once(tmp_path):
             "from agv_mpc.mpc.formulation import stage_linearisation; "
             "f = jit.compiled(stage_linearisation(3)); assert f is not stage_linearisation(3); "
             "print(float(np.asarray(f([0,0,0,5,0,0,0,0],[0,0],[1]*27,0,0.2)[0])[3,0]))")
-    outs = build_concurrently(code, tmp_path)
-    assert outs[0] == outs[1]
-    files = [f.name for f in tmp_path.iterdir()]
-    assert len([f for f in files if f.endswith(".so")]) == 1, files
-    assert not [f for f in files if f.startswith(".build-")], files
+    assert_one_cached_object(tmp_path, build_concurrently(code, tmp_path),
+                             lambda f: f.endswith(".so"))

@@ -162,3 +162,12 @@ def build_concurrently(code: str, cache_dir: Path, n: int = 2) -> list[str]:
     outs = [p.communicate(timeout=300) for p in procs]
     assert all(p.returncode == 0 for p in procs), [o[1][-2000:] for o in outs]
     return [o[0] for o in outs]
+
+
+def assert_one_cached_object(cache_dir: Path, outs: list[str], is_object) -> None:
+    """After ``build_concurrently``: every process computed the same result, the cache holds
+    exactly one object for the hash (``is_object(file name)``) and no build folder is left."""
+    assert all(o == outs[0] for o in outs), outs
+    files = [f.name for f in cache_dir.iterdir()]
+    assert len([f for f in files if is_object(f)]) == 1, files
+    assert not [f for f in files if f.startswith(".build-")], files

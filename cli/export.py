@@ -180,8 +180,8 @@ def main(argv: list[str]) -> int:
     if args.geojson == STDIO and args.gpx == STDIO:
         print(f"{PROG}: only one of --geojson, --gpx can be '-' (standard output)", file=sys.stderr)
         return 2
-    if args.mcap == STDIO:
-        print(f"{PROG}: --mcap needs a file (MCAP is binary; '-' is not supported)", file=sys.stderr)
+    if args.mcap == STDIO:      # before the RUN_DIR checks: the same message as sim/drive/hil
+        print(mcap_extra_error(PROG, STDIO), file=sys.stderr)
         return 2
     run_dir = Path(args.run_dir) if args.run_dir else None
     if run_dir is None and args.mcap:

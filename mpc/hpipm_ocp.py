@@ -68,6 +68,9 @@ TEMPLATE = Path(__file__).resolve().parent / "c_templates" / "hpipm_ocp.c"
 FLAGS = ("-O2", "-fPIC", "-shared")
 #: HPIPM's exit criteria, the ones the conic plugin gets (formulation.qp_options 'hpipm')
 TOLERANCES = {"TOL_STAT": 1e-6, "TOL_EQ": 1e-9, "TOL_INEQ": 1e-9, "TOL_COMP": 1e-7}
+#: HPIPM's factorisation inside mode ROBUST: lq_fact 0 = the square-root Riccati recursion by
+#: Cholesky (syrk + potrf) instead of the mode's LQ (2); the mode's iterative refinement stays
+FACTORISATION = {"LQ_FACT": 0}
 #: entries of the step's sixth output (and of the external's 'stats')
 STATS_NAMES = ("status", "iterations", "res_stat", "res_eq", "res_ineq", "res_comp")
 STATUS_TEXT = {0: "Success", 1: "Maximum iterations reached", 2: "Minimum step length reached",
@@ -248,7 +251,8 @@ def c_source(name: str, nlp: NLPFunctions, sd: StageDataLayout, max_iter: int) -
             "NSL": str(NSL), "NQP": str(sd.nqp), "NW": str(L.nw), "NGC": str(L.ng),
             "ITER_MAX": str(int(max_iter)),
             "SLACK_OF_ROW": ", ".join(str(s) for s in sd.slack_of_row),
-            **{k: repr(float(v)) for k, v in TOLERANCES.items()}}
+            **{k: repr(float(v)) for k, v in TOLERANCES.items()},
+            **{k: str(int(v)) for k, v in FACTORISATION.items()}}
     src = TEMPLATE.read_text()
     for k, v in vals.items():
         src = src.replace(f"@{k}@", v)

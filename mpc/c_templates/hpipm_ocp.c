@@ -97,6 +97,12 @@ static Work *work_new(void) {
     d_ocp_qp_sol_create(&w->dim, &w->sol, p); p += s_sol + 64 - (s_sol % 64);
     d_ocp_qp_ipm_arg_create(&w->dim, &w->arg, p);
     d_ocp_qp_ipm_arg_set_default(ROBUST, &w->arg);
+    /* ROBUST's square-root Riccati recursion factorised by Cholesky (syrk + potrf) instead of
+     * LQ: the same iterations at about 11 % fewer instructions in the solver; the mode's
+     * iterative refinement (4 corrector steps) is kept: without it the extreme starts of the
+     * tests fail (docs/mpc.md, "HPIPM's factorisation"). No setter in this HPIPM: the field is
+     * set before d_ocp_qp_ipm_ws_memsize, which depends on it. */
+    w->arg.lq_fact = @LQ_FACT@;
     int iter_max = ITER_MAX, warm = 0;
     double tol_stat = @TOL_STAT@, tol_eq = @TOL_EQ@, tol_ineq = @TOL_INEQ@, tol_comp = @TOL_COMP@;
     d_ocp_qp_ipm_arg_set_iter_max(&iter_max, &w->arg);

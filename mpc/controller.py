@@ -396,10 +396,11 @@ class MPCController:
         k = self.cfg.delay_cycles
         if k == 0:
             return x_meas
-        hist = list(self._history)
-        pad = [(x_meas[6], x_meas[7])] * (k - len(hist))
-        U = np.array(pad + hist[-k:], dtype=float).T
-        x_now = self._delay(x_meas, U.ravel(order="F"), self._pvec, self.cfg.control_period_s)
+        hist = self._history                   # a deque of at most k (steer, pedal) pairs
+        rows = hist if len(hist) == k else [(x_meas[6], x_meas[7])] * (k - len(hist)) + list(hist)
+        # (k, 2) in C order = the (steer, pedal) pairs interleaved, the delay Function's layout
+        U = np.array(rows, dtype=float).ravel()
+        x_now = self._delay(x_meas, U, self._pvec, self.cfg.control_period_s)
         assert isinstance(x_now, np.ndarray)   # one output (x_now): FastFunction returns it bare
         return x_now
 
@@ -636,8 +637,11 @@ class MPCController:
         cfg = self.cfg
         if not out["success"]:
             return False, f"solver failure: {out['status']}"
-        vals = [out["w"], out["lam_x"], out["lam_g"], [out["cost"]], list(out["residual"].values())]
-        if not all(np.all(np.isfinite(v)) for v in vals):
+        # one test for every output: a NaN or an infinity anywhere makes the sum non-finite (a
+        # sum that overflows from finite values would be rejected too: no plan has such values)
+        total = (float(np.sum(out["w"])) + float(np.sum(out["lam_x"])) + float(np.sum(out["lam_g"]))
+                 + out["cost"] + sum(out["residual"].values()))
+        if not math.isfinite(total):
             return False, "non-finite solver output"
         r = out["residual"]
         if r["max_defect"] > cfg.max_defect:
@@ -788,7 +792,7 @@ class MPCController:
         if plan == "default":
             plan = self._plan
         if plan is not None:
-            Z = L.states(plan.w).copy()
+            Z = L.states(plan.w)                # a gather: already a copy
             Z[:, IS] += plan.s0
             U = L.inputs(plan.w)
             sl = L.slacks(plan.w)

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import os
 import re
 import subprocess
@@ -355,10 +356,11 @@ def build_rti_step_ocp(nlp: NLPFunctions, max_iter: int, reg: float, compiled: b
 
 def stats_of(vec: np.ndarray) -> dict[str, object]:
     """The step's ``qp_stats`` output as the conic plugin's stats dict (success = status 0)."""
-    status = int(vec[0]) if np.isfinite(vec[0]) else -1
+    v = vec.tolist()                    # Python floats: cheaper than numpy scalars here
+    status = int(v[0]) if math.isfinite(v[0]) else -1
     return {"success": status == 0, "return_status": STATUS_TEXT.get(status, f"status {status}"),
-            "iter_count": int(vec[1]) if np.isfinite(vec[1]) else 0,
-            **{n: float(v) for n, v in zip(STATS_NAMES[2:], vec[2:])}}
+            "iter_count": int(v[1]) if math.isfinite(v[1]) else 0,
+            **dict(zip(STATS_NAMES[2:], v[2:]))}
 
 
 @lru_cache(maxsize=8)

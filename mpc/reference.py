@@ -106,7 +106,7 @@ class Reference:
         return np.stack([n - ey * np.sin(th), e + ey * np.cos(th)], axis=-1)
 
     def source_at(self, s: float) -> str:
-        i = int(np.clip(round(s / self.ds_m), 0, len(self.s_m) - 1))
+        i = min(max(int(round(s / self.ds_m)), 0), len(self.s_m) - 1)
         return SOURCE_NAMES[int(self.v_source[i])]
 
     def project(self, north: float, east: float, s_hint: float | None = None,
@@ -133,19 +133,20 @@ class Reference:
         return i0 + j, float(d2[j])
 
     def _refine(self, north: float, east: float, i: int) -> tuple[float, float]:
+        # scalar arithmetic: one projection a cycle, where small numpy arrays cost more than
+        # the arithmetic (issue 16)
         best: tuple[float, float] | None = None
+        nm, em, sm = self.north_m, self.east_m, self.s_m
         for a in (i - 1, i):
-            if a < 0 or a + 1 >= len(self.s_m):
+            if a < 0 or a + 1 >= len(sm):
                 continue
-            pa = np.array([self.north_m[a], self.east_m[a]])
-            pb = np.array([self.north_m[a + 1], self.east_m[a + 1]])
-            d = pb - pa
-            ll = float(d @ d)
-            f = 0.0 if ll <= 0 else float(np.clip((np.array([north, east]) - pa) @ d / ll, 0.0, 1.0))
-            q = pa + f * d
-            dist = math.hypot(north - q[0], east - q[1])
+            pan, pae = float(nm[a]), float(em[a])
+            dn, de = float(nm[a + 1]) - pan, float(em[a + 1]) - pae
+            ll = dn * dn + de * de
+            f = 0.0 if ll <= 0 else min(max(((north - pan) * dn + (east - pae) * de) / ll, 0.0), 1.0)
+            dist = math.hypot(north - (pan + f * dn), east - (pae + f * de))
             if best is None or dist < best[0]:
-                best = (dist, self.s_m[a] + f * (self.s_m[a + 1] - self.s_m[a]))
+                best = (dist, float(sm[a]) + f * (float(sm[a + 1]) - float(sm[a])))
         s = float(best[1]) if best is not None else float(self.s_m[i])
         th = float(np.interp(s, self.s_m, self.heading_rad))
         pn = float(np.interp(s, self.s_m, self.north_m))

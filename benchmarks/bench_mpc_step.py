@@ -14,6 +14,8 @@ times the closed loop with it.
     python -m agv_mpc.benchmarks.bench_mpc_step --codegen --variants rti:hpipm,rti:qrqp --horizons 30
     python -m agv_mpc.benchmarks.bench_mpc_step --variants rti:hpipm --configs mpc,mpc_n30 --breakdown
     python -m agv_mpc.benchmarks.bench_mpc_step --variants rti:hpipm,rti:hpipm-ocp --configs mpc,mpc_n30 --breakdown
+    python -m agv_mpc.benchmarks.bench_mpc_step --variants rti:hpipm-ocp --breakdown --append-to R.json --label after
+    python -m agv_mpc.benchmarks.bench_mpc_step --table R.json       # the markdown table of R.json's runs
 
 Variants: ``rti:<qpsol>`` (the hand-built Gauss-Newton RTI step with that conic plugin, or
 ``rti:hpipm-ocp``: HPIPM's own OCP interface, mpc/hpipm_ocp.py; for the two HPIPM variants the
@@ -147,7 +149,16 @@ def main(argv: list[str] | None = None) -> int:
                     help="also time the parts of the step Function on the recorded inputs: QP "
                          "data (per-stage compiled, flat SX), the QP solve and the rest")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--append-to", default=None, metavar="FILE",
+                    help="also append each row, tagged with --label, to the results file FILE "
+                         "(a series of interleaved runs, e.g. before/after a change)")
+    ap.add_argument("--label", default="", help="the tag of this run's rows in --append-to")
+    ap.add_argument("--table", default=None, metavar="FILE",
+                    help="print the markdown table of the runs in results file FILE and exit")
     args = ap.parse_args(argv)
+    if args.table:
+        print(runs_table(json.loads(Path(args.table).read_text())), end="")
+        return 0
     params = load_vehicle(args.vehicle)
     course = load_course(args.course)
     rows = []
@@ -181,6 +192,8 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         _print_row(row)
         _dump(args.json, args.course, rows)
+        if args.append_to:
+            _append(args.append_to, args.label, row)
         if args.codegen and variant.startswith("rti:"):
             try:
                 ext, info = build_external(ctrl, args.codegen_dir)
@@ -304,6 +317,53 @@ def _dump(path, course, rows):
     if path:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         Path(path).write_text(json.dumps({"course": course, "rows": rows}, indent=1))
+
+
+def _append(path: str, label: str, row: dict) -> None:
+    """Add one tagged row to a results file of interleaved runs (created if missing)."""
+    p = Path(path)
+    data = json.loads(p.read_text()) if p.exists() else {"runs": []}
+    data["runs"].append({"label": label, "row": row})
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text(json.dumps(data, indent=1))
+
+
+def runs_table(data: dict) -> str:
+    """Markdown table of a results file of interleaved runs (``--append-to``): one line per
+    run in the order run, then per label the median over its runs of each column. CPU times
+    are thread CPU of the closed-loop step; "solve" is the step Function's call inside the
+    loop (wall, pinned); the breakdown columns evaluate recorded inputs back to back."""
+    cols = ("step CPU p50 / p99 (ms)", "solve in the loop p50 (ms)", "step Function p50 (ms)",
+            "QP solve + certificates p50 (ms)", "Python parts, back to back (us)",
+            "QP iterations p50 / max", "fallback steps", "e_y RMS (m)")
+
+    def values(r: dict) -> list[float]:
+        b = r.get("breakdown_cpu_ms", {})
+        nan = float("nan")
+        return [r["step_cpu_ms"]["p50"], r["step_cpu_ms"]["p99"], r["solve_ms"]["p50"],
+                b.get("step_function", {}).get("p50", nan),
+                b.get("qp_solve_and_certificates", {}).get("p50", nan),
+                b.get("python_parts_us", {}).get("sum", nan),
+                r["iterations"]["p50"], r["iterations"]["max"], r["fallback_steps"], r["ey_rms_m"]]
+
+    def cells(v: list[float]) -> list[str]:
+        return [f"{v[0]:.2f} / {v[1]:.2f}", f"{v[2]:.2f}", f"{v[3]:.2f}", f"{v[4]:.2f}",
+                f"{v[5]:.0f}", f"{v[6]:.0f} / {v[7]:.0f}", f"{v[8]:.0f}", f"{v[9]:.3f}"]
+
+    lines = ["| run | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+    by_label: dict[str, list[list[float]]] = {}
+    count: dict[str, int] = {}
+    for run in data["runs"]:
+        lab = run["label"]
+        count[lab] = count.get(lab, 0) + 1
+        v = values(run["row"])
+        by_label.setdefault(lab, []).append(v)
+        lines.append(f"| {lab}, run {count[lab]} | " + " | ".join(cells(v)) + " |")
+    for lab, vs in by_label.items():
+        med = [float(np.median([v[i] for v in vs])) for i in range(len(vs[0]))]
+        lines.append(f"| **{lab}, median of {len(vs)} runs** | "
+                     + " | ".join(f"**{c}**" for c in cells(med)) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def _print_row(row):

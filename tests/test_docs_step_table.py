@@ -1,0 +1,58 @@
+"""The step-time table in docs/mpc.md is the one its results file gives (issue 16).
+
+docs/bench/step-issue16.json holds the interleaved before/after runs of
+``benchmarks/bench_mpc_step.py``; the table between the markers in docs/mpc.md must be
+``bench_mpc_step.runs_table`` of that file, character for character. Fault guarded against: a
+timing table (or its medians, which the text's comparisons quote) edited by hand, or left
+behind when the results file is re-measured.
+"""
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+from agv_mpc.benchmarks.bench_mpc_step import runs_table
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCK = re.compile(r"<!-- agv:runs-table (\S+) -->\n(.*?)<!-- /agv:runs-table -->", re.S)
+
+
+def test_the_step_table_is_generated_from_its_results_file():
+    text = (ROOT / "docs" / "mpc.md").read_text()
+    blocks = BLOCK.findall(text)
+    assert blocks, "docs/mpc.md has no runs-table block"
+    for rel, table in blocks:
+        data = json.loads((ROOT / rel).read_text())
+        assert table == runs_table(data), f"docs/mpc.md: the table of {rel} is not its runs_table"
+
+
+def test_the_medians_are_medians_of_the_runs():
+    data = {"runs": [{"label": lab, "row": _row(cpu)} for lab, cpu in
+                     (("a", 1.0), ("b", 5.0), ("a", 3.0), ("b", 6.0), ("a", 2.0))]}
+    table = runs_table(data)
+    assert "| **a, median of 3 runs** | **2.00 / 4.00**" in table
+    assert "| **b, median of 2 runs** | **5.50 / 11.00**" in table
+    assert "| a, run 3 | 2.00 / 4.00" in table
+
+
+def _row(cpu: float) -> dict:
+    return {"step_cpu_ms": {"p50": cpu, "p99": 2 * cpu}, "solve_ms": {"p50": cpu / 2},
+            "iterations": {"p50": 7, "max": 16}, "fallback_steps": 0, "ey_rms_m": 0.1,
+            "breakdown_cpu_ms": {"step_function": {"p50": 1.0},
+                                 "qp_solve_and_certificates": {"p50": 0.8},
+                                 "python_parts_us": {"sum": 150.0}}}
+
+
+def test_instruction_parts_are_named_by_their_shared_object():
+    """bench_step_instructions splits callgrind's counts by object: the fault caught is a
+    solver library counted as "other" (or as the interpreter), which would misplace the cost."""
+    from agv_mpc.benchmarks.bench_step_instructions import part_of
+    assert part_of("/x/casadi/libblasfeo.so.0") == "HPIPM + BLASFEO"
+    assert part_of("/x/casadi/libhpipm.so") == "HPIPM + BLASFEO"
+    assert part_of("/x/casadi/libcasadi.so.3.7") == "CasADi (virtual machine, glue)"
+    assert part_of("/home/u/.cache/agv-mpc/jit/mpc_stage_lin_4-ab.so").startswith("compiled")
+    assert part_of("/usr/bin/python3.11") == "Python interpreter"
+    assert part_of("/x/numpy/_core/_multiarray_umath.cpython-311.so") == "numpy"
+    assert part_of("/usr/lib/x86_64-linux-gnu/libc.so.6") == "libc / libm"
+    assert part_of("/usr/lib/libfoo.so") == "other"

@@ -98,6 +98,25 @@ def part_of(obj: str) -> str:
     return next((name for name, keys in PARTS if any(k in obj for k in keys)), "other")
 
 
+def instructions_table(data: dict) -> str:
+    """Markdown table of a results file holding several ``--json`` outputs under the names in
+    its "columns" list ([key, heading] pairs): instructions per cycle by part, in millions, and
+    the change from the first column to the last."""
+    cols = data["columns"]
+    first, last = data[cols[0][0]], data[cols[-1][0]]
+    names = [k for k in first["by_part"] if k != "other"]
+    lines = ["| part | " + " | ".join(f"{h} (M / cycle)" for _, h in cols) + " | change |",
+             "| --- |" + " --- |" * (len(cols) + 1)]
+    for k in names + ["all"]:
+        vals = [data[c]["instructions_per_cycle"] if k == "all" else data[c]["by_part"].get(k, 0.0)
+                for c, _ in cols]
+        a = first["instructions_per_cycle"] if k == "all" else first["by_part"][k]
+        z = last["instructions_per_cycle"] if k == "all" else last["by_part"].get(k, 0.0)
+        lines.append(f"| {k} | " + " | ".join(f"{v / 1e6:.3f}" for v in vals)
+                     + f" | {(z / a - 1) * 100:+.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--steps", type=int, default=200, help="counted cycles")

@@ -72,6 +72,13 @@ TOLERANCES = {"TOL_STAT": 1e-6, "TOL_EQ": 1e-9, "TOL_INEQ": 1e-9, "TOL_COMP": 1e
 #: HPIPM's factorisation inside mode ROBUST: lq_fact 0 = the square-root Riccati recursion by
 #: Cholesky (syrk + potrf) instead of the mode's LQ (2); the mode's iterative refinement stays
 FACTORISATION = {"LQ_FACT": 0}
+
+
+def condensed_blocks(n_stages: int) -> int:
+    """The blocks HPIPM's partial condensing makes of ``n_stages`` stages: about four stages a
+    block (20 -> 5; callgrind on 200 recorded windows: 5 blocks 6.88 M instructions a solve, 4
+    blocks 6.92, none 8.21; docs/mpc.md, "Partial condensing")."""
+    return max(1, min(n_stages, round(n_stages / 4)))
 #: entries of the step's sixth output (and of the external's 'stats')
 STATS_NAMES = ("status", "iterations", "res_stat", "res_eq", "res_ineq", "res_comp")
 STATUS_TEXT = {0: "Success", 1: "Maximum iterations reached", 2: "Minimum step length reached",
@@ -250,7 +257,7 @@ def c_source(name: str, nlp: NLPFunctions, sd: StageDataLayout, max_iter: int) -
     L = nlp.layout
     vals = {"FNAME": name, "N": str(L.N), "NX": str(NZ), "NU": str(NU), "NSOFT": str(NSOFT),
             "NSL": str(NSL), "NQP": str(sd.nqp), "NW": str(L.nw), "NGC": str(L.ng),
-            "ITER_MAX": str(int(max_iter)),
+            "ITER_MAX": str(int(max_iter)), "N2": str(condensed_blocks(L.N)),
             "SLACK_OF_ROW": ", ".join(str(s) for s in sd.slack_of_row),
             **{k: repr(float(v)) for k, v in TOLERANCES.items()},
             **{k: str(int(v)) for k, v in FACTORISATION.items()}}

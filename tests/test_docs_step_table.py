@@ -56,3 +56,14 @@ def test_instruction_parts_are_named_by_their_shared_object():
     assert part_of("/x/numpy/_core/_multiarray_umath.cpython-311.so") == "numpy"
     assert part_of("/usr/lib/x86_64-linux-gnu/libc.so.6") == "libc / libm"
     assert part_of("/usr/lib/libfoo.so") == "other"
+
+
+def test_the_instructions_table_is_generated_from_its_results_file():
+    """The same for docs/mpc.md's instructions-per-cycle table (bench_step_instructions)."""
+    from agv_mpc.benchmarks.bench_step_instructions import instructions_table
+    text = (ROOT / "docs" / "mpc.md").read_text()
+    blocks = re.findall(r"<!-- agv:instructions-table (\S+) -->\n(.*?)<!-- /agv:instructions-table -->",
+                        text, re.S)
+    assert blocks, "docs/mpc.md has no instructions-table block"
+    for rel, table in blocks:
+        assert table == instructions_table(json.loads((ROOT / rel).read_text())), rel

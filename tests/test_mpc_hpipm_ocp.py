@@ -127,6 +127,29 @@ def test_a_qp_stopped_at_its_iteration_limit_is_a_reported_failure(recorded):
     assert not ok and "solver failure" in why
 
 
+def test_a_nan_input_fails_that_solve_and_not_the_next(recorded):
+    """Partial condensing keeps a NaN in its workspace once it has seen one (every later solve
+    then fails with status 3): the solver refuses a non-finite input before HPIPM sees it. The
+    fault caught: after the C library's warm-up on an all-zero input (NaN stage data) or one
+    bad observation, the MPC never solves again."""
+    ctrl, windows = recorded
+    cfg = ctrl.cfg.replace(rti_qpsol="hpipm-ocp", cold_qpsol="hpipm-ocp")
+    c = MPCController(PAR, cfg, shadow=None)
+    assert hpipm_ocp.condensed_blocks(c.layout.N) < c.layout.N    # condensing is on
+    L = c.layout
+    X = windows[-1]
+    P, w = X[:L.npar], X[L.npar:L.npar + L.nw]
+    fresh = c.solve_rti(P, w)
+    assert fresh["success"]
+    bad = w.copy()
+    bad[L.z_idx[3, 1]] = np.nan
+    out = c.solve_rti(P, bad)
+    assert out["success"] is False and not np.any(np.isfinite(out["w"]))
+    again = c.solve_rti(P, w)
+    assert again["success"], again["status"]
+    np.testing.assert_array_equal(again["w"], fresh["w"])
+
+
 def test_no_compiler_falls_back_to_casadis_hpipm(monkeypatch, caplog):
     """No usable C compiler: build_rti_step_ocp gives None with one warning, and solvers_for
     builds CasADi's 'hpipm' conic step instead (five outputs, qpsol 'hpipm')."""

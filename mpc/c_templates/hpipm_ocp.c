@@ -23,6 +23,7 @@
 #include "hpipm_d_ocp_qp.h"
 #include "hpipm_d_ocp_qp_sol.h"
 #include "hpipm_d_ocp_qp_ipm.h"
+#include "hpipm_d_part_cond.h"
 
 #ifndef casadi_int
 #define casadi_int long long int
@@ -41,6 +42,10 @@
 #define NW @NW@
 #define NGC @NGC@
 #define ITER_MAX @ITER_MAX@
+/* HPIPM's partial condensing: the N stages are condensed into N2 blocks before the interior
+ * point and the solution is expanded back (N2 = N: no condensing; mpc/hpipm_ocp.py chooses N2) */
+#define N2 @N2@
+#define CONDENSE (N2 < N)
 #define NSTATS 6
 #define NG_MID (1 + NSOFT)
 #define MAX_MEM 1024   /* CasADi memory objects alive at once (each allocated on first checkout) */
@@ -57,7 +62,16 @@ typedef struct {
     struct d_ocp_qp_dim dim;
     struct d_ocp_qp qp;
     struct d_ocp_qp_sol sol;
-    struct d_ocp_qp_ipm_arg arg;
+#if CONDENSE
+    int bs[N + 1];                    /* stages per block */
+    struct d_ocp_qp_dim pdim;         /* the condensed QP the interior point solves */
+    struct d_ocp_qp pqp;
+    struct d_ocp_qp_sol psol;
+    struct d_part_cond_qp_arg carg;
+    struct d_part_cond_qp_ws cws;
+    void *m_cond;
+#endif
+    struct d_ocp_qp_ipm_arg arg;      /* of the QP the interior point solves */
     struct d_ocp_qp_ipm_ws ws;
 } Work;
 
@@ -86,16 +100,41 @@ static Work *work_new(void) {
         d_ocp_qp_dim_set_ng(k, dims_ng(k), &w->dim);
         d_ocp_qp_dim_set_ns(k, dims_ns(k), &w->dim);
     }
+    struct d_ocp_qp_dim *idim = &w->dim;     /* the dimensions the interior point sees */
+#if CONDENSE
+    /* the condensed QP's dimensions, the condensing's own memory: one block, made once */
+    d_part_cond_qp_compute_block_size(N, N2, w->bs);
+    hpipm_size_t c_dim = d_ocp_qp_dim_memsize(N2), c_arg = d_part_cond_qp_arg_memsize(N2);
+    char *mc0 = (char *)malloc(c_dim + c_arg + 2 * 64);
+    if (!mc0) { free(m_dim); free(w); return NULL; }
+    d_ocp_qp_dim_create(N2, &w->pdim, mc0);
+    d_part_cond_qp_compute_dim(&w->dim, w->bs, &w->pdim);
+    d_part_cond_qp_arg_create(N2, &w->carg, mc0 + c_dim + 64 - (c_dim % 64));
+    d_part_cond_qp_arg_set_default(&w->carg);
+    /* the multipliers of the expanded solution are the certificates' and the slacks' input */
+    d_part_cond_qp_arg_set_comp_dual_sol_eq(1, &w->carg);
+    d_part_cond_qp_arg_set_comp_dual_sol_ineq(1, &w->carg);
+    hpipm_size_t c_ws = d_part_cond_qp_ws_memsize(&w->dim, w->bs, &w->pdim, &w->carg);
+    hpipm_size_t c_qp = d_ocp_qp_memsize(&w->pdim), c_sol = d_ocp_qp_sol_memsize(&w->pdim);
+    char *mc = (char *)malloc(c_ws + c_qp + c_sol + 3 * 64);
+    if (!mc) { free(mc0); free(m_dim); free(w); return NULL; }
+    d_part_cond_qp_ws_create(&w->dim, w->bs, &w->pdim, &w->carg, &w->cws, mc);
+    char *pc = mc + c_ws + 64 - (c_ws % 64);
+    d_ocp_qp_create(&w->pdim, &w->pqp, pc); pc += c_qp + 64 - (c_qp % 64);
+    d_ocp_qp_sol_create(&w->pdim, &w->psol, pc);
+    w->m_cond = mc;
+    idim = &w->pdim;
+#endif
     hpipm_size_t s_qp = d_ocp_qp_memsize(&w->dim);
     hpipm_size_t s_sol = d_ocp_qp_sol_memsize(&w->dim);
-    hpipm_size_t s_arg = d_ocp_qp_ipm_arg_memsize(&w->dim);
+    hpipm_size_t s_arg = d_ocp_qp_ipm_arg_memsize(idim);
     /* one block for qp, sol, arg; the workspace needs arg set first (its size depends on it) */
     char *m = (char *)malloc(s_qp + s_sol + s_arg + 3 * 64);
     if (!m) { free(m_dim); free(w); return NULL; }
     char *p = m;
     d_ocp_qp_create(&w->dim, &w->qp, p); p += s_qp + 64 - (s_qp % 64);
     d_ocp_qp_sol_create(&w->dim, &w->sol, p); p += s_sol + 64 - (s_sol % 64);
-    d_ocp_qp_ipm_arg_create(&w->dim, &w->arg, p);
+    d_ocp_qp_ipm_arg_create(idim, &w->arg, p);
     d_ocp_qp_ipm_arg_set_default(ROBUST, &w->arg);
     /* ROBUST's square-root Riccati recursion factorised by Cholesky (syrk + potrf) instead of
      * LQ: the same iterations at about 11 % fewer instructions in the solver; the mode's
@@ -117,10 +156,10 @@ static Work *work_new(void) {
      * against 9.5 with the default one (mu0 1e1..1e4, split_step, t0_init: 7-12; docs/mpc.md) */
     int init_scheme = 1;
     d_ocp_qp_ipm_arg_set_var_init_scheme(&init_scheme, &w->arg);
-    hpipm_size_t s_ws = d_ocp_qp_ipm_ws_memsize(&w->dim, &w->arg);
+    hpipm_size_t s_ws = d_ocp_qp_ipm_ws_memsize(idim, &w->arg);
     void *m_ws = malloc(s_ws);
     if (!m_ws) { free(m); free(m_dim); free(w); return NULL; }
-    d_ocp_qp_ipm_ws_create(&w->dim, &w->arg, &w->ws, m_ws);
+    d_ocp_qp_ipm_ws_create(idim, &w->arg, &w->ws, m_ws);
     /* the structure: indices set once */
     int idxbu[NU], idxbx[NX], idxs[NSOFT];
     for (int i = 0; i < NU; i++) idxbu[i] = i;
@@ -202,6 +241,18 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
     Work *W = pool[mem];
     struct d_ocp_qp *qp = &W->qp;
     const double *d = arg[0];
+    /* a non-finite input is refused before HPIPM sees it: the condensing's workspace keeps a
+     * NaN once it had one, and every later solve would fail (docs/mpc.md); status 3, out NaN */
+    for (int i = 0; i < NQP; i++) {
+        if (!isfinite(d[i])) {
+            for (int o = 0; o < 3; o++) {
+                int n = o == 2 ? NGC : NW;
+                if (res[o]) for (int j = 0; j < n; j++) res[o][j] = NAN;
+            }
+            if (res[3]) { res[3][0] = 3.0; for (int j = 1; j < NSTATS; j++) res[3][j] = 0.0; }
+            return 0;
+        }
+    }
     double ones_u[NU], mask_g[NG_MID], zeros_s[NSOFT], ones_s[NSOFT], Zl[NSOFT];
     for (int i = 0; i < NU; i++) ones_u[i] = 1.0;
     mask_g[0] = 1.0;
@@ -248,7 +299,13 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
     d_ocp_qp_set_Q(N, (double *)d, qp); d += NX * NX;
     d_ocp_qp_set_q(N, (double *)d, qp); d += NX;
 
+#if CONDENSE
+    d_part_cond_qp_cond(qp, &W->pqp, &W->carg, &W->cws);
+    d_ocp_qp_ipm_solve(&W->pqp, &W->psol, &W->arg, &W->ws);
+    d_part_cond_qp_expand_sol(qp, &W->psol, &W->sol, &W->carg, &W->cws);
+#else
     d_ocp_qp_ipm_solve(qp, &W->sol, &W->arg, &W->ws);
+#endif
 
     int status = 0, iter = 0;
     double r_stat = 0, r_eq = 0, r_ineq = 0, r_comp = 0;

@@ -34,6 +34,37 @@ import numpy as np
 TARGET_P50_MS, TARGET_P99_MS, TARGET_RATIO, TARGET_DIFF = 0.5, 1.0, 2.0, 1e-9
 
 
+def codegen_table(data: dict) -> str:
+    """Markdown table of a results file of interleaved bench_codegen runs ({"runs": [{"label",
+    "c": <--json output>}]}): one line per run in the order run, then per label the median of
+    each column over its runs."""
+    cols = ("C alone CPU p50 / p99 / max (ms)", "p99 / p50", "through ctypes CPU p50 / p99 (ms)",
+            "Python step CPU p50 / p99 (ms)", "max C - Python, all outputs",
+            "QP iterations p50 / max")
+
+    def values(c: dict) -> list[float]:
+        return [c["c_only_cpu_ms_p50"], c["c_only_cpu_ms_p99"], c["c_only_cpu_ms_max"],
+                c["c_only_cpu_ms_p99"] / c["c_only_cpu_ms_p50"], c["c_solve_cpu_ms_p50"],
+                c["c_solve_cpu_ms_p99"], c["python_solve_cpu_ms_p50"], c["python_solve_cpu_ms_p99"],
+                c["max_abs_diff_all_outputs"], c["qp_iterations_p50"], c["qp_iterations_max"]]
+
+    def cells(v: list[float]) -> list[str]:
+        return [f"{v[0]:.2f} / {v[1]:.2f} / {v[2]:.2f}", f"{v[3]:.2f}", f"{v[4]:.2f} / {v[5]:.2f}",
+                f"{v[6]:.2f} / {v[7]:.2f}", f"{v[8]:.1e}", f"{v[9]:.0f} / {v[10]:.0f}"]
+
+    lines = ["| run | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+    by: dict[str, list[list[float]]] = {}
+    for run in data["runs"]:
+        v = values(run["c"])
+        by.setdefault(run["label"], []).append(v)
+        lines.append(f"| {run['label']}, run {len(by[run['label']])} | " + " | ".join(cells(v)) + " |")
+    for lab, vs in by.items():
+        med = [float(np.median([v[i] for v in vs])) for i in range(len(vs[0]))]
+        lines.append(f"| **{lab}, median of {len(vs)} runs** | "
+                     + " | ".join(f"**{c}**" for c in cells(med)) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def pin(cpu: int | None) -> str:
     if cpu is None or not hasattr(os, "sched_setaffinity"):
         return "not pinned"
@@ -124,7 +155,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None)
     ap.add_argument("--perf", action="store_true", help="perf record: where the time goes")
     ap.add_argument("--json", default=None)
+    ap.add_argument("--table", default=None, metavar="FILE",
+                    help="print the markdown table of the runs in results file FILE and exit")
     args = ap.parse_args(argv)
+    if args.table:
+        print(codegen_table(json.loads(Path(args.table).read_text())), end="")
+        return 0
 
     from agv_mpc.models.params import load_vehicle
     from agv_mpc.mpc.codegen import CodegenSpec, build, write_windows

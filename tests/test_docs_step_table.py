@@ -67,3 +67,14 @@ def test_the_instructions_table_is_generated_from_its_results_file():
     assert blocks, "docs/mpc.md has no instructions-table block"
     for rel, table in blocks:
         assert table == instructions_table(json.loads((ROOT / rel).read_text())), rel
+
+
+def test_the_c_step_table_is_generated_from_its_results_file():
+    """The same for docs/codegen.md's table of interleaved bench_codegen runs."""
+    from agv_mpc.benchmarks.bench_codegen import codegen_table
+    text = (ROOT / "docs" / "codegen.md").read_text()
+    blocks = re.findall(r"<!-- agv:codegen-table (\S+) -->\n(.*?)<!-- /agv:codegen-table -->",
+                        text, re.S)
+    assert blocks, "docs/codegen.md has no codegen-table block"
+    for rel, table in blocks:
+        assert table == codegen_table(json.loads((ROOT / rel).read_text())), rel

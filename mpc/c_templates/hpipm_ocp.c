@@ -5,7 +5,9 @@
  * equality box at stage 0, the steering-rate row (two-sided) and the seven soft rows (one-sided,
  * upper) as general constraints; no bound on any state of nodes 1..N. The soft rows' slacks are
  * HPIPM's native upper slacks (Zu, zu; one per row), so the Riccati recursion runs over the 2
- * controls only. HPIPM's memory is allocated once per CasADi memory object (checkout) and reused.
+ * controls only. The horizon is partially condensed into N2 blocks (HPIPM's d_part_cond_qp)
+ * before the interior point, unless N2 = N. HPIPM's memory is allocated once per CasADi memory
+ * object (checkout) and reused.
  *
  * in  0 "qp"   : the stage data packed as in mpc/hpipm_ocp.py (_pack_stage_data)
  * out 0 "x"    : the solution in the MPC's decision-vector layout (state/input steps; the
@@ -69,7 +71,7 @@ typedef struct {
     struct d_ocp_qp_sol psol;
     struct d_part_cond_qp_arg carg;
     struct d_part_cond_qp_ws cws;
-    void *m_cond;
+    void *m_cond0, *m_cond;           /* its two allocations, made once */
 #endif
     struct d_ocp_qp_ipm_arg arg;      /* of the QP the interior point solves */
     struct d_ocp_qp_ipm_ws ws;
@@ -84,6 +86,12 @@ static int dims_nbx(int k) { return k == 0 ? NX : 0; }
 static int dims_nbu(int k) { return k < N ? NU : 0; }
 static int dims_ng(int k) { return k == 0 ? 1 : (k < N ? NG_MID : 0); }
 static int dims_ns(int k) { return (k >= 1 && k < N) ? NSOFT : 0; }
+
+#if CONDENSE
+#define FREE_COND(w) do { free((w)->m_cond); free((w)->m_cond0); } while (0)
+#else
+#define FREE_COND(w) do { } while (0)
+#endif
 
 static Work *work_new(void) {
     Work *w = (Work *)calloc(1, sizeof(Work));
@@ -122,7 +130,7 @@ static Work *work_new(void) {
     char *pc = mc + c_ws + 64 - (c_ws % 64);
     d_ocp_qp_create(&w->pdim, &w->pqp, pc); pc += c_qp + 64 - (c_qp % 64);
     d_ocp_qp_sol_create(&w->pdim, &w->psol, pc);
-    w->m_cond = mc;
+    w->m_cond0 = mc0; w->m_cond = mc;
     idim = &w->pdim;
 #endif
     hpipm_size_t s_qp = d_ocp_qp_memsize(&w->dim);
@@ -130,7 +138,7 @@ static Work *work_new(void) {
     hpipm_size_t s_arg = d_ocp_qp_ipm_arg_memsize(idim);
     /* one block for qp, sol, arg; the workspace needs arg set first (its size depends on it) */
     char *m = (char *)malloc(s_qp + s_sol + s_arg + 3 * 64);
-    if (!m) { free(m_dim); free(w); return NULL; }
+    if (!m) { FREE_COND(w); free(m_dim); free(w); return NULL; }
     char *p = m;
     d_ocp_qp_create(&w->dim, &w->qp, p); p += s_qp + 64 - (s_qp % 64);
     d_ocp_qp_sol_create(&w->dim, &w->sol, p); p += s_sol + 64 - (s_sol % 64);
@@ -158,7 +166,7 @@ static Work *work_new(void) {
     d_ocp_qp_ipm_arg_set_var_init_scheme(&init_scheme, &w->arg);
     hpipm_size_t s_ws = d_ocp_qp_ipm_ws_memsize(idim, &w->arg);
     void *m_ws = malloc(s_ws);
-    if (!m_ws) { free(m); free(m_dim); free(w); return NULL; }
+    if (!m_ws) { free(m); FREE_COND(w); free(m_dim); free(w); return NULL; }
     d_ocp_qp_ipm_ws_create(idim, &w->arg, &w->ws, m_ws);
     /* the structure: indices set once */
     int idxbu[NU], idxbx[NX], idxs[NSOFT];

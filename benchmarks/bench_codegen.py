@@ -31,6 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
+from agv_mpc.benchmarks.report import labelled_runs_table
+
 TARGET_P50_MS, TARGET_P99_MS, TARGET_RATIO, TARGET_DIFF = 0.5, 1.0, 2.0, 1e-9
 
 
@@ -52,17 +54,8 @@ def codegen_table(data: dict) -> str:
         return [f"{v[0]:.2f} / {v[1]:.2f} / {v[2]:.2f}", f"{v[3]:.2f}", f"{v[4]:.2f} / {v[5]:.2f}",
                 f"{v[6]:.2f} / {v[7]:.2f}", f"{v[8]:.1e}", f"{v[9]:.0f} / {v[10]:.0f}"]
 
-    lines = ["| run | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
-    by: dict[str, list[list[float]]] = {}
-    for run in data["runs"]:
-        v = values(run["c"])
-        by.setdefault(run["label"], []).append(v)
-        lines.append(f"| {run['label']}, run {len(by[run['label']])} | " + " | ".join(cells(v)) + " |")
-    for lab, vs in by.items():
-        med = [float(np.median([v[i] for v in vs])) for i in range(len(vs[0]))]
-        lines.append(f"| **{lab}, median of {len(vs)} runs** | "
-                     + " | ".join(f"**{c}**" for c in cells(med)) + " |")
-    return "\n".join(lines) + "\n"
+    return labelled_runs_table(cols, [(run["label"], values(run["c"])) for run in data["runs"]],
+                               cells)
 
 
 def pin(cpu: int | None) -> str:

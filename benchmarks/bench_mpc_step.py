@@ -34,6 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from agv_mpc.benchmarks.report import labelled_runs_table
 from agv_mpc.models.course import load_course
 from agv_mpc.models.dynamics import vehicle_model
 from agv_mpc.models.interfaces import Observation
@@ -350,20 +351,8 @@ def runs_table(data: dict) -> str:
         return [f"{v[0]:.2f} / {v[1]:.2f}", f"{v[2]:.2f}", f"{v[3]:.2f}", f"{v[4]:.2f}",
                 f"{v[5]:.0f}", f"{v[6]:.0f} / {v[7]:.0f}", f"{v[8]:.0f}", f"{v[9]:.3f}"]
 
-    lines = ["| run | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
-    by_label: dict[str, list[list[float]]] = {}
-    count: dict[str, int] = {}
-    for run in data["runs"]:
-        lab = run["label"]
-        count[lab] = count.get(lab, 0) + 1
-        v = values(run["row"])
-        by_label.setdefault(lab, []).append(v)
-        lines.append(f"| {lab}, run {count[lab]} | " + " | ".join(cells(v)) + " |")
-    for lab, vs in by_label.items():
-        med = [float(np.median([v[i] for v in vs])) for i in range(len(vs[0]))]
-        lines.append(f"| **{lab}, median of {len(vs)} runs** | "
-                     + " | ".join(f"**{c}**" for c in cells(med)) + " |")
-    return "\n".join(lines) + "\n"
+    return labelled_runs_table(cols, [(run["label"], values(run["row"])) for run in data["runs"]],
+                               cells)
 
 
 def _print_row(row):

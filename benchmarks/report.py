@@ -3,6 +3,8 @@ and plots (paths overlaid per course, metric bars, step-time distributions)."""
 from __future__ import annotations
 
 import math
+import statistics
+from collections.abc import Callable
 from pathlib import Path
 
 METRICS = [
@@ -90,6 +92,23 @@ def markdown_tables(runs: list[dict], metrics=None) -> str:
                   f"{r['status']}: {r.get('error', '')}" for r in bad]
         lines.append("")
     return "\n".join(lines)
+
+
+def labelled_runs_table(cols: tuple[str, ...], runs: list[tuple[str, list[float]]],
+                        cells: Callable[[list[float]], list[str]]) -> str:
+    """Markdown table of interleaved runs ``(label, values)``: one line per run in the order
+    run ("<label>, run <k>"), then per label, in order of first appearance, the median of each
+    value over its runs (bold); ``cells`` formats one run's values as the columns ``cols``."""
+    lines = ["| run | " + " | ".join(cols) + " |", "| --- |" + " --- |" * len(cols)]
+    by_label: dict[str, list[list[float]]] = {}
+    for label, v in runs:
+        by_label.setdefault(label, []).append(v)
+        lines.append(f"| {label}, run {len(by_label[label])} | " + " | ".join(cells(v)) + " |")
+    for label, vs in by_label.items():
+        med = [statistics.median(v[i] for v in vs) for i in range(len(vs[0]))]
+        lines.append(f"| **{label}, median of {len(vs)} runs** | "
+                     + " | ".join(f"**{c}**" for c in cells(med)) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def plots(runs: list[dict], out_dir: str | Path) -> list[Path]:

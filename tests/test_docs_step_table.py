@@ -15,16 +15,20 @@ from pathlib import Path
 from agv_mpc.benchmarks.bench_mpc_step import runs_table
 
 ROOT = Path(__file__).resolve().parents[1]
-BLOCK = re.compile(r"<!-- agv:runs-table (\S+) -->\n(.*?)<!-- /agv:runs-table -->", re.S)
+
+
+def _assert_generated(doc: str, marker: str, generate) -> None:
+    """Every ``<!-- agv:<marker> FILE -->`` block of docs/<doc> is ``generate`` of FILE."""
+    text = (ROOT / "docs" / doc).read_text()
+    blocks = re.findall(rf"<!-- agv:{marker} (\S+) -->\n(.*?)<!-- /agv:{marker} -->", text, re.S)
+    assert blocks, f"docs/{doc} has no {marker} block"
+    for rel, table in blocks:
+        assert table == generate(json.loads((ROOT / rel).read_text())), \
+            f"docs/{doc}: the table of {rel} is not what its results file gives"
 
 
 def test_the_step_table_is_generated_from_its_results_file():
-    text = (ROOT / "docs" / "mpc.md").read_text()
-    blocks = BLOCK.findall(text)
-    assert blocks, "docs/mpc.md has no runs-table block"
-    for rel, table in blocks:
-        data = json.loads((ROOT / rel).read_text())
-        assert table == runs_table(data), f"docs/mpc.md: the table of {rel} is not its runs_table"
+    _assert_generated("mpc.md", "runs-table", runs_table)
 
 
 def test_the_medians_are_medians_of_the_runs():
@@ -61,20 +65,10 @@ def test_instruction_parts_are_named_by_their_shared_object():
 def test_the_instructions_table_is_generated_from_its_results_file():
     """The same for docs/mpc.md's instructions-per-cycle table (bench_step_instructions)."""
     from agv_mpc.benchmarks.bench_step_instructions import instructions_table
-    text = (ROOT / "docs" / "mpc.md").read_text()
-    blocks = re.findall(r"<!-- agv:instructions-table (\S+) -->\n(.*?)<!-- /agv:instructions-table -->",
-                        text, re.S)
-    assert blocks, "docs/mpc.md has no instructions-table block"
-    for rel, table in blocks:
-        assert table == instructions_table(json.loads((ROOT / rel).read_text())), rel
+    _assert_generated("mpc.md", "instructions-table", instructions_table)
 
 
 def test_the_c_step_table_is_generated_from_its_results_file():
     """The same for docs/codegen.md's table of interleaved bench_codegen runs."""
     from agv_mpc.benchmarks.bench_codegen import codegen_table
-    text = (ROOT / "docs" / "codegen.md").read_text()
-    blocks = re.findall(r"<!-- agv:codegen-table (\S+) -->\n(.*?)<!-- /agv:codegen-table -->",
-                        text, re.S)
-    assert blocks, "docs/codegen.md has no codegen-table block"
-    for rel, table in blocks:
-        assert table == codegen_table(json.loads((ROOT / rel).read_text())), rel
+    _assert_generated("codegen.md", "codegen-table", codegen_table)

@@ -42,6 +42,8 @@ PARTS = (("HPIPM + BLASFEO", ("blasfeo", "libhpipm")),
 
 def child(steps: int, warmup: int, flag_dir: str) -> int:
     """The loop valgrind runs: set up and warm up, signal ready, wait, run the counted cycles."""
+    # bench_mpc_step.run's loop, written out: the counting must start mid-run, and this file
+    # is also run against older checkouts' packages, which have only _obs and make_controller
     import numpy as np
 
     from agv_mpc.benchmarks.bench_mpc_step import _obs, make_controller

@@ -72,18 +72,19 @@ TOLERANCES = {"TOL_STAT": 1e-6, "TOL_EQ": 1e-9, "TOL_INEQ": 1e-9, "TOL_COMP": 1e
 #: HPIPM's factorisation inside mode ROBUST: lq_fact 0 = the square-root Riccati recursion by
 #: Cholesky (syrk + potrf) instead of the mode's LQ (2); the mode's iterative refinement stays
 FACTORISATION = {"LQ_FACT": 0}
-
-
-def condensed_blocks(n_stages: int) -> int:
-    """The blocks HPIPM's partial condensing makes of ``n_stages`` stages: about four stages a
-    block (20 -> 5; callgrind on 200 recorded windows: 5 blocks 6.88 M instructions a solve, 4
-    blocks 6.92, none 8.21; docs/mpc.md, "Partial condensing")."""
-    return max(1, min(n_stages, round(n_stages / 4)))
 #: entries of the step's sixth output (and of the external's 'stats')
 STATS_NAMES = ("status", "iterations", "res_stat", "res_eq", "res_ineq", "res_comp")
 STATUS_TEXT = {0: "Success", 1: "Maximum iterations reached", 2: "Minimum step length reached",
                3: "NaN in computations", 4: "Inconsistent equality constraints"}
 _warned: set[str] = set()
+
+
+def condensed_blocks(n_stages: int) -> int:
+    """The blocks HPIPM's partial condensing makes of ``n_stages`` stages: about four stages a
+    block (20 -> 5; callgrind on 200 recorded windows: 5 blocks 6.88 M instructions a solve, 4
+    blocks 6.92, none 8.21; docs/mpc.md, "HPIPM's factorisation, partial condensing and
+    the Python around the step")."""
+    return max(1, min(n_stages, round(n_stages / 4)))
 
 
 def casadi_dir() -> Path:

@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from agv_mpc.benchmarks.report import labelled_runs_table
+from agv_mpc.benchmarks.report import labelled_runs_table, print_results_table
 
 TARGET_P50_MS, TARGET_P99_MS, TARGET_RATIO, TARGET_DIFF = 0.5, 1.0, 2.0, 1e-9
 
@@ -152,8 +152,7 @@ def main(argv: list[str] | None = None) -> int:
                     help="print the markdown table of the runs in results file FILE and exit")
     args = ap.parse_args(argv)
     if args.table:
-        print(codegen_table(json.loads(Path(args.table).read_text())), end="")
-        return 0
+        return print_results_table("--table", args.table, codegen_table)
 
     from agv_mpc.models.params import load_vehicle
     from agv_mpc.mpc.codegen import CodegenSpec, build, write_windows

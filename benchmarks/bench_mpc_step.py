@@ -34,7 +34,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from agv_mpc.benchmarks.report import labelled_runs_table
+from agv_mpc.benchmarks.report import labelled_runs_table, print_results_table
 from agv_mpc.models.course import load_course
 from agv_mpc.models.dynamics import vehicle_model
 from agv_mpc.models.interfaces import Observation
@@ -158,8 +158,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="print the markdown table of the runs in results file FILE and exit")
     args = ap.parse_args(argv)
     if args.table:
-        print(runs_table(json.loads(Path(args.table).read_text())), end="")
-        return 0
+        return print_results_table("--table", args.table, runs_table)
+    if args.append_to and Path(args.append_to).exists():
+        try:     # checked before the runs, so a bad file does not cost a measurement
+            assert isinstance(json.loads(Path(args.append_to).read_text())["runs"], list)
+        except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AssertionError):
+            print(f"--append-to {args.append_to}: exists and is not a results file of "
+                  "interleaved runs ({\"runs\": [...]})", file=sys.stderr)
+            return 2
     params = load_vehicle(args.vehicle)
     course = load_course(args.course)
     rows = []

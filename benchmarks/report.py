@@ -111,6 +111,22 @@ def labelled_runs_table(cols: tuple[str, ...], runs: list[tuple[str, list[float]
     return "\n".join(lines) + "\n"
 
 
+def print_results_table(flag: str, path: str, make_table: Callable[[dict], str]) -> int:
+    """``--table FILE``: print ``make_table`` of the results file; 0, or 2 with one line naming
+    the flag and the file when it cannot be read or is not a results file of that kind."""
+    import json
+    import sys
+    try:
+        table = make_table(json.loads(Path(path).read_text()))
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, IndexError, TypeError,
+            AttributeError, ZeroDivisionError) as exc:
+        print(f"{flag} {path}: not a results file of this benchmark "
+              f"({type(exc).__name__}: {exc})", file=sys.stderr)
+        return 2
+    print(table, end="")
+    return 0
+
+
 def plots(runs: list[dict], out_dir: str | Path) -> list[Path]:
     """Paths overlaid per course, metric bars per controller, step-time distributions."""
     import matplotlib

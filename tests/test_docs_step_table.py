@@ -72,3 +72,20 @@ def test_the_c_step_table_is_generated_from_its_results_file():
     """The same for docs/codegen.md's table of interleaved bench_codegen runs."""
     from agv_mpc.benchmarks.bench_codegen import codegen_table
     _assert_generated("codegen.md", "codegen-table", codegen_table)
+
+
+def test_a_bad_results_file_is_a_usage_error_naming_the_flag(tmp_path, capsys):
+    """``--table FILE`` on a file that is not a results file (missing, not JSON, another
+    benchmark's) and ``--append-to`` onto one: exit 2 with the flag and the file named, no
+    traceback, and no run started for ``--append-to``."""
+    from agv_mpc.benchmarks import bench_codegen, bench_mpc_step
+    bad = tmp_path / "bad.json"
+    for content in (b"\xff\xfe", b"{not json", b'{"runs": [{"label": "x"}]}'):
+        bad.write_bytes(content)
+        for main in (bench_mpc_step.main, bench_codegen.main):
+            assert main(["--table", str(bad)]) == 2
+            assert f"--table {bad}" in capsys.readouterr().err
+    assert bench_mpc_step.main(["--table", str(tmp_path / "missing.json")]) == 2
+    bad.write_text('{"rows": []}')
+    assert bench_mpc_step.main(["--append-to", str(bad), "--variants", "rti:hpipm-ocp"]) == 2
+    assert f"--append-to {bad}" in capsys.readouterr().err

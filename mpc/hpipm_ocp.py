@@ -20,7 +20,8 @@ The solver is a small C file (``c_templates/hpipm_ocp.c``, HPIPM and BLASFEO fro
 wheel: ``casadi/libhpipm.so``, ``casadi/include``) loaded as a ``casadi.external`` inside the
 step Function, so the step is still ONE Function ``[P | w_bar] -> w, lam_x, lam_g, cost,
 residual`` (plus a sixth output, the QP's status and iterations). The stage matrices come from
-the same staged QP data (compiled per-stage linearisation, mpc/jit.py) and the certificates
+the same staged QP data (compiled per-stage linearisation, mpc/jit.py; in the Python step the
+packing into HPIPM's stages is compiled too, with ``PACK_FLAGS``) and the certificates
 (dynamics defect, hard-limit violation, QP primal infeasibility and stationarity from the
 global H, A) are computed exactly as for the conic step. The shared object is compiled once and
 cached by hash like mpc/jit.py's (same folder, same atomic rename); HPIPM's memory is
@@ -72,6 +73,11 @@ TOLERANCES = {"TOL_STAT": 1e-6, "TOL_EQ": 1e-9, "TOL_INEQ": 1e-9, "TOL_COMP": 1e
 #: HPIPM's factorisation inside mode ROBUST: lq_fact 0 = the square-root Riccati recursion by
 #: Cholesky (syrk + potrf) instead of the mode's LQ (2); the mode's iterative refinement stays
 FACTORISATION = {"LQ_FACT": 0}
+#: the compiler flags of the Python step's packing Function (``mpc_qpdata_ocp``, 19 000 SX
+#: instructions in one straight-line C function of guarded stores): gcc -O1 took 26-37 s on it,
+#: nearly all in jump threading and the dominator optimisations' SSA updates; without those two
+#: passes it compiles in about 9 s and runs as fast (docs/mpc.md, "The packing compiled")
+PACK_FLAGS = ("-O1", "-fno-thread-jumps", "-fno-tree-dominator-opts", "-fPIC", "-shared")
 #: entries of the step's sixth output (and of the external's 'stats')
 STATS_NAMES = ("status", "iterations", "res_stat", "res_eq", "res_ineq", "res_comp")
 STATUS_TEXT = {0: "Success", 1: "Maximum iterations reached", 2: "Minimum step length reached",
@@ -342,6 +348,8 @@ def build_rti_step_ocp(nlp: NLPFunctions, max_iter: int, reg: float, compiled: b
     the solver cannot be built (the caller falls back to the conic step)."""
     L = nlp.layout
     pack, sd = _pack_stage_data(nlp, reg, mx_packing)
+    if compiled and not mx_packing:
+        pack = jit.compiled(pack, PACK_FLAGS)
     name = solver_name(L.N)
     solver = ocp_solver(c_source(name, nlp, sd, max_iter), name)
     if solver is None:

@@ -62,7 +62,8 @@ def compiler_id(cc: str) -> str | None:
     return r.stdout.splitlines()[0].strip()
 
 
-def object_path(fn: ca.Function, cc: str | None = None) -> Path | None:
+def object_path(fn: ca.Function, cc: str | None = None,
+                flags: tuple[str, ...] = FLAGS) -> Path | None:
     """The cache file of ``fn``'s compiled object (None without a usable compiler)."""
     cc = cc or os.environ.get("CC", "gcc")
     cid = compiler_id(cc)
@@ -71,7 +72,7 @@ def object_path(fn: ca.Function, cc: str | None = None) -> Path | None:
     h = hashlib.sha256()
     # casadi's bundled stubs (casadi/__init__.pyi) do not declare __version__, set at import
     for part in (JIT_VERSION, ca.__version__, cid,  # type: ignore[attr-defined]
-                 " ".join(FLAGS), fn.serialize()):
+                 " ".join(flags), fn.serialize()):
         h.update(part.encode())
         h.update(b"\0")
     return cache_dir() / f"{fn.name()}-{h.hexdigest()[:20]}.so"
@@ -84,7 +85,7 @@ def _warn_once(reason: str) -> None:
                     reason)
 
 
-def _build(fn: ca.Function, so: Path, cc: str) -> None:
+def _build(fn: ca.Function, so: Path, cc: str, flags: tuple[str, ...] = FLAGS) -> None:
     so.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=".build-", dir=so.parent) as tmp:
         src = f"{fn.name()}.c"
@@ -92,28 +93,29 @@ def _build(fn: ca.Function, so: Path, cc: str) -> None:
         cg.add(fn)
         cg.generate(tmp + os.sep)
         out = Path(tmp) / so.name
-        r = subprocess.run([cc, *FLAGS, src, "-o", out.name, "-lm"], cwd=tmp,
+        r = subprocess.run([cc, *flags, src, "-o", out.name, "-lm"], cwd=tmp,
                            capture_output=True, text=True, timeout=600)
         if r.returncode != 0:
             raise RuntimeError(f"{cc} failed: {r.stderr[-800:]}")
         os.replace(out, so)            # atomic: a concurrent build of the same hash is identical
 
 
-def compiled(fn: ca.Function) -> ca.Function:
+def compiled(fn: ca.Function, flags: tuple[str, ...] = FLAGS) -> ca.Function:
     """``fn`` as a compiled ``casadi.external`` from the cache (built if missing), or ``fn``
-    itself when compilation is disabled or impossible (warned once)."""
+    itself when compilation is disabled or impossible (warned once). ``flags``: the compiler's
+    (part of the cache key)."""
     if not enabled():
         _warn_once("AGV_MPC_JIT=0")
         return fn
-    return _compiled(fn)
+    return _compiled(fn, flags)
 
 
 _memo: dict[str, ca.Function] = {}
 
 
-def _compiled(fn: ca.Function) -> ca.Function:
+def _compiled(fn: ca.Function, flags: tuple[str, ...] = FLAGS) -> ca.Function:
     cc = os.environ.get("CC", "gcc")
-    so = object_path(fn, cc)
+    so = object_path(fn, cc, flags)
     if so is None:
         _warn_once(f"no usable C compiler ({cc!r})")
         return fn
@@ -122,7 +124,7 @@ def _compiled(fn: ca.Function) -> ca.Function:
         return _memo[key]
     try:
         if not so.exists():
-            _build(fn, so, cc)
+            _build(fn, so, cc, flags)
         ext = ca.external(fn.name(), str(so))
     except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
         _warn_once(f"compiling {fn.name()} failed: {exc}")

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import logging
 
+import casadi as ca
 import numpy as np
 import pytest
 from helpers.mpc import assert_one_cached_object, build_concurrently, curved_course, run_closed_loop, straight_course
 
 from agv_mpc.models.params import load_vehicle
-from agv_mpc.mpc import formulation, hpipm_ocp
+from agv_mpc.mpc import formulation, hpipm_ocp, jit
 from agv_mpc.mpc.config import load_mpc_config
 from agv_mpc.mpc.controller import MPCController, StepCaller
 from agv_mpc.mpc.formulation import build_nlp, build_rti_step
@@ -109,6 +110,30 @@ def test_ocp_step_at_the_production_tolerances(recorded, monkeypatch):
     worst = _compare(ctrl, windows, a, b)
     assert worst["u0"] <= 1e-5 and worst["plan"] <= 1e-4, worst
     assert worst["stat"] <= ctrl.cfg.max_qp_kkt, worst
+
+
+def test_the_python_steps_packing_runs_compiled_with_the_uncompiled_numbers(recorded):
+    """The packing of the QP data into HPIPM's stages (``mpc_qpdata_ocp``, 19 000 SX
+    instructions) runs in the Python step as a compiled object, not in CasADi's virtual
+    machine (the fault: the step silently back on the slower path), and gives the virtual
+    machine's numbers (bit for bit in practice; 1e-12 relative asked) on recorded windows."""
+    ctrl, windows = recorded
+    nlp, reg = build_nlp(ctrl.horizon), ctrl.cfg.hessian_regularisation
+    built = hpipm_ocp.build_rti_step_ocp(nlp, 200, reg)
+    assert built is not None, "the HPIPM OCP solver did not build (C compiler?)"
+    assert built[0].find_function("mpc_qpdata_ocp").class_name() == "External"
+    vm, _ = hpipm_ocp._pack_stage_data(nlp, reg)
+    fast = jit.compiled(vm, hpipm_ocp.PACK_FLAGS)
+    assert fast.class_name() == "External"
+    L, rng = ctrl.layout, np.random.default_rng(16)
+    for X in windows[::10]:
+        # a recorded plan and parameters; the stage values and Jacobians (linear inputs) random
+        args = [X[L.npar:L.npar + L.nw], X[:L.npar], rng.normal(size=vm.size_in(2)),
+                rng.normal(size=vm.size_in(3))]
+        for a, b in zip(vm(*args), fast(*args)):
+            a, b = np.asarray(ca.densify(a)), np.asarray(ca.densify(b))
+            assert np.all(np.isfinite(a))
+            assert np.max(np.abs(a - b)) <= 1e-12 * max(1.0, float(np.max(np.abs(a))))
 
 
 def test_a_qp_stopped_at_its_iteration_limit_is_a_reported_failure(recorded):

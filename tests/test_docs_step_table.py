@@ -74,6 +74,12 @@ def test_the_c_step_table_is_generated_from_its_results_file():
     _assert_generated("codegen.md", "codegen-table", codegen_table)
 
 
+def test_the_solver_variants_table_is_generated_from_its_results_file():
+    """The same for docs/mpc.md's table of HPIPM variants (bench_hpipm_variants)."""
+    from agv_mpc.benchmarks.bench_hpipm_variants import variants_table
+    _assert_generated("mpc.md", "variants-table", variants_table)
+
+
 def test_a_bad_results_file_is_a_usage_error_naming_the_flag(tmp_path, capsys):
     """``--table FILE`` on a file that is not a results file (missing, not JSON, another
     benchmark's) and ``--append-to`` onto one: exit 2 with the flag and the file named, no

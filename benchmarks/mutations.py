@@ -124,8 +124,8 @@ MUTATIONS: list[Mutation] = [
              "            0 * ay - sa - a_lat_max,\n            0 * ay - sa - a_lat_max]",
              ("tests/test_mpc_lat_accel_binds.py",)),
     Mutation("delay-buffer-reversed", "controllers", "the delay predictor's command buffer reversed",
-             "mpc/controller.py", "U = np.array(pad + hist[-k:], dtype=float).T",
-             "U = np.array(pad + hist[-k:][::-1], dtype=float).T",
+             "mpc/controller.py", "U = np.array(rows, dtype=float).ravel()",
+             "U = np.array(list(rows)[::-1], dtype=float).ravel()",
              ("tests/test_mpc_delay_predictor.py",)),
     # ------------------------------------------------------------------- runtime
     Mutation("runtime-min-fix-quality-off", "runtime", "the minimum-fix-quality check disabled",
@@ -152,6 +152,11 @@ MUTATIONS: list[Mutation] = [
              "mpc/verify.py", 'd_cmd.append(float(np.max(np.abs(s["w"][iu] - r[0][iu]))))',
              'd_cmd.append(float(np.max(np.abs(s["w"][iu] - s["w"][iu]))))',
              ("tests/test_codegen.py::test_verification_fails_on_a_perturbed_library",)),
+    Mutation("packing-in-vm", "codegen",
+             "the Python step's packing of the QP data back in CasADi's virtual machine",
+             "mpc/hpipm_ocp.py", "    if compiled and not mx_packing:\n        pack = jit.compiled(pack, PACK_FLAGS)\n",
+             "",
+             ("tests/test_mpc_hpipm_ocp.py::test_the_python_steps_packing_runs_compiled_with_the_uncompiled_numbers",)),
 ]
 
 

@@ -135,14 +135,17 @@ def test_a_run_whose_worker_is_killed_is_retried_once_and_gives_the_local_record
     assert _untimed([rec]) == _untimed([local])
 
 
-def test_a_run_that_loses_its_worker_twice_is_recorded_as_crashed(cluster):
-    job = Job("riverside", "pd", "nominal")
+def test_a_run_that_loses_its_worker_twice_is_recorded_as_crashed(cluster, race_2004_rddf):
+    # a run of about 20 s (600 waypoints of the 2004 route): the retry cannot finish before
+    # the second kill reaches it, as Riverside's 1.4 s run once did on a loaded CI machine
+    job = Job(str(race_2004_rddf), "pd", "nominal", max_waypoints=600, keep_trace=False)
     cluster.retried.clear()
     killed, (rec,) = _run_while_killing(cluster, [job], kills=2)
     assert len(killed) == 2
     assert cluster.retried == [0]
     assert rec["status"] == "crashed" and "worker lost 2 times" in rec["error"]
-    assert (rec["course"], rec["controller"], rec["condition"], rec["seed"]) == ("riverside", "pd", "nominal", 0)
+    assert (rec["controller"], rec["condition"], rec["seed"]) == ("pd", "nominal", 0)
+    assert rec["course"] == str(race_2004_rddf)        # a crashed run keeps the job's own fields
 
 
 def test_a_running_scheduler_is_used_through_scheduler(cluster, tmp_path):

@@ -180,6 +180,13 @@ def patched_template(src: str, v: Variant, shift_of: list[float]) -> str:
     return src
 
 
+def shift_of_stages(cfg) -> list[float]:
+    """Per stage, how far the plan moves in one control period, in stage lengths (at most 1):
+    the weight of stage k+1 in a multiplier shifted like the plan."""
+    from agv_mpc.mpc.formulation import Horizon
+    return [min(cfg.control_period_s / dt, 1.0) for dt in Horizon.from_config(cfg).dts]
+
+
 def child(name: str, inputs: str, out: str) -> int:
     """Build variant ``name`` and evaluate the step on every recorded input, in order."""
     import numpy as np
@@ -192,13 +199,10 @@ def child(name: str, inputs: str, out: str) -> int:
     if cfg.rti_qpsol != "hpipm-ocp":
         print(f"bench_hpipm_variants: the default config solves with {cfg.rti_qpsol!r}", file=sys.stderr)
         return 2
-    dts = list(MPCController(load_vehicle(None), cfg, name="mpc").horizon.dts)
-    shift_of = [min(cfg.control_period_s / dt, 1.0) for dt in dts]
-    src = patched_template(hpipm_ocp.TEMPLATE.read_text(), BY_NAME[name], shift_of)
+    src = patched_template(hpipm_ocp.TEMPLATE.read_text(), BY_NAME[name], shift_of_stages(cfg))
     tpl = Path(out).with_suffix(".c")
     tpl.write_text(src)
     hpipm_ocp.TEMPLATE = tpl            # this process builds (and caches by hash) the variant
-    hpipm_ocp.solvers_for.cache_clear()
     ctrl = MPCController(load_vehicle(None), cfg, name="mpc")
     if ctrl.solvers.qpsol != "hpipm-ocp":
         print(f"bench_hpipm_variants: variant {name} did not build", file=sys.stderr)
@@ -215,7 +219,7 @@ def child(name: str, inputs: str, out: str) -> int:
     return 0
 
 
-def _instructions(name: str, inputs: str, out: str) -> float:
+def _instructions(name: str, inputs: str, out: str, calls: int) -> float:
     """The solver external's instructions per call (callgrind, only inside the external)."""
     cg = out + ".callgrind"
     cmd = ["valgrind", "--tool=callgrind", "--toggle-collect=agv_hpipm_ocp_N*",
@@ -226,13 +230,15 @@ def _instructions(name: str, inputs: str, out: str) -> float:
     m = re.search(r"([\d,]+) \(100\.0%\)\s+PROGRAM TOTALS", txt)
     if m is None:
         raise RuntimeError("bench_hpipm_variants: no total in callgrind's output")
-    import numpy as np
-    return int(m.group(1).replace(",", "")) / len(np.load(inputs))
+    return int(m.group(1).replace(",", "")) / calls
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
-    if argv[:1] == ["--child"]:
+    if argv[:1] == ["--child"]:         # internal: one variant, run by main in its own process
+        if len(argv) != 4 or argv[1] not in BY_NAME:
+            print("--child: expects VARIANT INPUTS.npy OUT.npz with a known variant", file=sys.stderr)
+            return 2
         return child(*argv[1:4])
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--course", default="riverside")
@@ -284,7 +290,8 @@ def main(argv: list[str] | None = None) -> int:
                          "not_converged": int(np.sum(d["status"] != 0)),
                          "hot_starts_failed": int(np.sum(it > v.cap)) if v.hot else None,
                          "max_w_change": float(np.max(np.abs(w - base_w))),
-                         "instructions_per_call": _instructions(name, inputs, out) if args.instructions else None})
+                         "instructions_per_call": (_instructions(name, inputs, out, len(it))
+                                                   if args.instructions else None)})
     data = {"command": "python -m agv_mpc.benchmarks.bench_hpipm_variants " + " ".join(argv),
             "course": args.course, "duration_s": args.duration, "rows": rows}
     print(variants_table(data), end="")

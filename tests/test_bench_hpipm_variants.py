@@ -1,7 +1,6 @@
 """benchmarks/bench_hpipm_variants: every variant still applies to the shipped solver template
 and compiles (the faults: a template change that silently drops a variant's lines, or a patch
 that no longer compiles), and a bad flag exits 2 naming it."""
-import re
 import shutil
 import subprocess
 
@@ -9,26 +8,28 @@ import pytest
 
 from agv_mpc.benchmarks import bench_hpipm_variants as bv
 from agv_mpc.mpc import hpipm_ocp
+from agv_mpc.mpc.config import load_mpc_config
+from agv_mpc.mpc.formulation import Horizon, build_nlp
 
-#: sizes of the default horizon's solver; only the C has to be well formed here
-FILL = {"FNAME": "agv_hpipm_ocp_N20", "N": "20", "NX": "8", "NU": "2", "NSOFT": "7", "NSL": "4",
-        "NQP": "4000", "NW": "284", "NGC": "313", "ITER_MAX": "50", "N2": "5",
-        "SLACK_OF_ROW": "0, 0, 1, 1, 2, 2, 3", "TOL_STAT": "1e-6", "TOL_EQ": "1e-9",
-        "TOL_INEQ": "1e-9", "TOL_COMP": "1e-7", "LQ_FACT": "0"}
-SHIFT = [0.5] * 10 + [0.25] * 10
+SHIFT = [0.5] * 10 + [0.25] * 10     # only for the refusals below
 
 
-def _filled(src: str) -> str:
-    for k, v in FILL.items():
-        src = src.replace(f"@{k}@", v)
-    assert not re.search(r"@[A-Z_]+@", src), "a template value was not filled in"
-    return src
+@pytest.fixture(scope="module")
+def default_horizon():
+    """The default horizon's NLP and stage-data layout: the template is filled in by
+    ``hpipm_ocp.c_source`` with the sizes the benchmark's variants are built with."""
+    cfg = load_mpc_config(None)
+    nlp = build_nlp(Horizon.from_config(cfg))
+    _, sd = hpipm_ocp._pack_stage_data(nlp, cfg.hessian_regularisation)
+    return cfg, nlp, sd
 
 
 @pytest.mark.parametrize("variant", bv.VARIANTS, ids=lambda v: v.name)
-def test_every_variant_patches_the_shipped_template_and_compiles(variant, tmp_path):
+def test_every_variant_patches_the_shipped_template_and_compiles(variant, default_horizon, tmp_path,
+                                                                  monkeypatch):
+    cfg, nlp, sd = default_horizon
     src = hpipm_ocp.TEMPLATE.read_text()
-    out = bv.patched_template(src, variant, SHIFT)
+    out = bv.patched_template(src, variant, bv.shift_of_stages(cfg))
     if variant.name == "base":
         assert out == src
     else:
@@ -41,8 +42,11 @@ def test_every_variant_patches_the_shipped_template_and_compiles(variant, tmp_pa
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.skip("no C compiler")
+    tpl = tmp_path / "hpipm_ocp.c"
+    tpl.write_text(out)
+    monkeypatch.setattr(hpipm_ocp, "TEMPLATE", tpl)
     f = tmp_path / "v.c"
-    f.write_text(_filled(out))
+    f.write_text(hpipm_ocp.c_source(hpipm_ocp.solver_name(nlp.layout.N), nlp, sd, cfg.qp_max_iter))
     r = subprocess.run([cc, "-fsyntax-only", "-Wall", "-Werror", f"-I{hpipm_ocp.casadi_dir() / 'include'}",
                         str(f)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-2000:]
@@ -58,9 +62,13 @@ def test_a_template_without_the_anchor_is_refused():
 
 
 @pytest.mark.parametrize("argv, flag", [(["--variants", "base,nope"], "--variants"),
-                                        (["--duration", "0"], "--duration")])
+                                        (["--duration", "0"], "--duration"),
+                                        (["--child", "nope", "in.npy", "out.npz"], "--child"),
+                                        (["--child", "base"], "--child")])
 def test_a_bad_flag_exits_2_naming_it(argv, flag, capsys):
-    with pytest.raises(SystemExit) as e:
-        bv.main(argv)
-    assert e.value.code == 2
+    try:
+        code = bv.main(argv)
+    except SystemExit as e:         # argparse's usage errors
+        code = e.code
+    assert code == 2
     assert flag in capsys.readouterr().err

@@ -6,15 +6,19 @@ Riccati recursion, 44 inequalities a stage). Here the same Gauss-Newton QP goes 
 ``d_ocp_qp_ipm`` directly, with only its real rows:
 
 - stage 0: the initial state fixed (an equality box), the two input boxes, the steering-rate row;
-- stages 1..N-1: the two input boxes, the steering-rate row (two-sided) and the seven soft rows
-  (one-sided) as general constraints, each soft row with HPIPM's own upper slack (``Zu``,
-  ``zu``), so the Riccati recursion runs over the 2 controls only;
+- stages 1..N-1: the two input boxes, the steering-rate row (two-sided) and the soft rows as
+  general constraints with HPIPM's own slacks (``Z``, ``z``), so the Riccati recursion runs over
+  the 2 controls only. The formulation's seven soft rows are five HPIPM rows: a pair of rows
+  whose gradients cancel (the corridor's two sides, the lateral acceleration's two signs;
+  ``SoftRowPairs``) is one two-sided row with a lower and an upper slack, the speed row and the
+  two V3 rows are one-sided (their lower side masked off);
 - stage N: the terminal cost; no bound on any predicted state.
 
 A slack of the formulation that softens two rows (the corridor's two sides, the V3 bound's two
-signs, the lateral acceleration's two signs) becomes one HPIPM slack per row: the two rows bound
-opposite sides of one quantity, so at most one is violated and the other's slack is zero; the
-formulation's slack is the larger of the two (exact whenever the pair is not violated at once).
+signs, the lateral acceleration's two signs) becomes one HPIPM slack per row side: the two rows
+bound opposite sides of one quantity, so at most one is violated and the other's slack is zero;
+the formulation's slack is the larger of the two (exact whenever the pair is not violated at
+once).
 
 The solver is a small C file (``c_templates/hpipm_ocp.c``, HPIPM and BLASFEO from the casadi
 wheel: ``casadi/libhpipm.so``, ``casadi/include``) loaded as a ``casadi.external`` inside the
@@ -99,12 +103,43 @@ def casadi_dir() -> Path:
 
 
 @dataclass(frozen=True)
+class SoftRowPairs:
+    """How the formulation's soft rows (``formulation.SOFT_ROWS``) map onto HPIPM's.
+
+    Two soft rows of one slack whose state/input gradients are exact negatives of each other
+    (the corridor's two sides, the lateral acceleration's two signs) bound the two sides of one
+    quantity: HPIPM gets them as ONE two-sided general row with its lower and upper slack.
+    ``upper[m]`` is the formulation row that is HPIPM soft row m (its upper side) and
+    ``lower[m]`` the row that is its lower side (-1: one-sided, the lower side masked off).
+    """
+
+    slack_of_row: tuple[int, ...]     # formulation soft row j -> the formulation slack of it
+    upper: tuple[int, ...]
+    lower: tuple[int, ...]
+
+    @property
+    def n_hpipm(self) -> int:
+        """HPIPM's soft rows a node (the general rows are these plus the steering rate)."""
+        return len(self.upper)
+
+    def hpipm_row(self, j: int) -> tuple[int, bool]:
+        """(HPIPM soft row, is its lower side) of formulation soft row ``j``."""
+        if j in self.upper:
+            return self.upper.index(j), False
+        return self.lower.index(j), True
+
+
+@dataclass(frozen=True)
 class StageDataLayout:
     """Sizes of the packed stage-data vector the C file unpacks (``_pack_stage_data``)."""
 
     N: int
     nqp: int
-    slack_of_row: tuple[int, ...]
+    rows: SoftRowPairs
+
+    @property
+    def slack_of_row(self) -> tuple[int, ...]:
+        return self.rows.slack_of_row
 
 
 def _stage_groups(nlp: NLPFunctions) -> tuple[np.ndarray, np.ndarray]:
@@ -130,8 +165,9 @@ def _const(x: ca.SX, what: str) -> np.ndarray:
     return np.asarray(ca.evalf(x), dtype=float)
 
 
-def _check_structure(nlp: NLPFunctions, H: ca.SX, A: ca.SX) -> tuple[int, ...]:
-    """Refuse a QP HPIPM's OCP form cannot hold; return which slack softens each soft row."""
+def _check_structure(nlp: NLPFunctions, H: ca.SX, A: ca.SX) -> SoftRowPairs:
+    """Refuse a QP HPIPM's OCP form cannot hold; return which slack softens each soft row and
+    which rows pair into one two-sided HPIPM row."""
     L = nlp.layout
     stage, slack = _stage_groups(nlp)
     r, c = H.sparsity().get_triplet()
@@ -170,7 +206,34 @@ def _check_structure(nlp: NLPFunctions, H: ca.SX, A: ca.SX) -> tuple[int, ...]:
                 slack_of_row.append(int(np.where(L.sl_idx[0] == s_cols[0])[0][0]))
             elif slack_of_row[n - 1] != int(np.where(L.sl_idx[k - 1] == s_cols[0])[0][0]):
                 raise ValueError("hpipm-ocp: the soft rows change slack from node to node")
-    return tuple(slack_of_row)
+    return _pairs(nlp, A, tuple(slack_of_row))
+
+
+def _pairs(nlp: NLPFunctions, A: ca.SX, slack_of_row: tuple[int, ...]) -> SoftRowPairs:
+    """Pair the soft rows of one slack whose state/input gradients cancel exactly (symbolically,
+    at every node): each pair is one two-sided HPIPM row (``SoftRowPairs``)."""
+    L = nlp.layout
+
+    def cancels(j: int, i: int) -> bool:
+        for k in range(1, L.N):
+            cols = L.z_idx[k].tolist() + L.u_idx[k].tolist()
+            rj, ri = int(L.soft_idx[k - 1][j]), int(L.soft_idx[k - 1][i])
+            if not ca.densify(ca.simplify(A[rj, cols] + A[ri, cols])).is_zero():
+                return False
+        return True
+
+    upper: list[int] = []
+    lower: list[int] = []
+    taken: set[int] = set()
+    for j in range(NSOFT):
+        if j in taken:
+            continue
+        mate = next((i for i in range(j + 1, NSOFT) if i not in taken
+                     and slack_of_row[i] == slack_of_row[j] and cancels(j, i)), -1)
+        upper.append(j)
+        lower.append(mate)
+        taken |= {j, mate}
+    return SoftRowPairs(slack_of_row=slack_of_row, upper=tuple(upper), lower=tuple(lower))
 
 
 def _vec(M: Any) -> Any:
@@ -182,11 +245,12 @@ def _pack_stage_data(nlp: NLPFunctions, reg: float,
     """(w, P, Fv, Jv) -> H, grad, A, g (the conic step's QP data) and the packed stage data.
 
     Per stage k < N, column-major: A_k (8x8), B_k (8x2), b_k, Q_k, S_k (2x8), R_k, q_k, r_k,
-    lbu_k, ubu_k, C_k, D_k, lg_k, ug_k (the rate row, then for k >= 1 the seven soft rows), then
-    for k = 0 the fixed initial step (8) and for k >= 1 Zu_k, zu_k (7 each); then Q_N, q_N.
-    The QP is in steps dw from the linearisation point; HPIPM's slacks are absolute
-    (s = sigma_bar + d sigma), hence zu = grad_sigma - H_sigma sigma_bar and ug shifted by
-    sigma_bar.
+    lbu_k, ubu_k, C_k, D_k, lg_k, ug_k (the rate row, then for k >= 1 HPIPM's soft rows: each
+    pair of ``SoftRowPairs`` as its upper row, with the lower bound from its mate, -1e4 for a
+    one-sided row), then for k = 0 the fixed initial step (8) and for k >= 1 Z_k, z_k (one per
+    HPIPM soft row, both sides of a pair); then Q_N, q_N. The QP is in steps dw from the
+    linearisation point; HPIPM's slacks are absolute (s = sigma_bar + d sigma), hence
+    z = grad_sigma - H_sigma sigma_bar and the soft bounds shifted by sigma_bar.
 
     ``mx_packing`` False (the Python step): one SX Function (common subexpressions shared),
     the fastest in CasADi's virtual machine. True (the generated C, mpc/codegen.py): the
@@ -203,25 +267,25 @@ def _pack_stage_data(nlp: NLPFunctions, reg: float,
     Fv = ca.SX.sym("Fv", NZ, N)
     Jv = ca.SX.sym("Jv", NZ, (NZ + NU) * N)
     H, grad, A, g = sx(w, P, Fv, Jv)
-    slack_of_row = _check_structure(nlp, H, A)
+    rows = _check_structure(nlp, H, A)
     if not mx_packing:
-        qps = _packed(nlp, w, P, H, grad, A, g, slack_of_row)
+        qps = _packed(nlp, w, P, H, grad, A, g, rows)
         fs = ca.Function("mpc_qpdata_ocp", [w, P, Fv, Jv], [H, grad, A, g, qps],
                          ["w", "P", "Fv", "Jv"], ["H", "grad", "A", "g", "ocp"], {"cse": True})
-        return fs, StageDataLayout(N=N, nqp=int(qps.numel()), slack_of_row=slack_of_row)
+        return fs, StageDataLayout(N=N, nqp=int(qps.numel()), rows=rows)
     wm = ca.MX.sym("w", L.nw)
     Pm = ca.MX.sym("P", L.npar)
     Fm = ca.MX.sym("Fv", NZ, N)
     Jm = ca.MX.sym("Jv", NZ, (NZ + NU) * N)
     Hm, gm, Am, g0 = sx(wm, Pm, Fm, Jm)
-    qpv = _packed(nlp, wm, Pm, Hm, gm, Am, g0, slack_of_row)
+    qpv = _packed(nlp, wm, Pm, Hm, gm, Am, g0, rows)
     fn = ca.Function("mpc_qpdata_ocp", [wm, Pm, Fm, Jm], [Hm, gm, Am, g0, qpv],
                      ["w", "P", "Fv", "Jv"], ["H", "grad", "A", "g", "ocp"])
-    return fn, StageDataLayout(N=N, nqp=int(qpv.numel()), slack_of_row=slack_of_row)
+    return fn, StageDataLayout(N=N, nqp=int(qpv.numel()), rows=rows)
 
 
 def _packed(nlp: NLPFunctions, w: Any, P: Any, H: Any, grad: Any, A: Any, g: Any,
-            slack_of_row: tuple[int, ...]) -> Any:
+            rows: SoftRowPairs) -> Any:
     """The packed stage-data vector of ``_pack_stage_data`` from the QP data (SX or MX)."""
     X = type(w)
     L = nlp.layout
@@ -235,25 +299,29 @@ def _packed(nlp: NLPFunctions, w: Any, P: Any, H: Any, grad: Any, A: Any, g: Any
         parts += [_vec(A[gi, iz]), _vec(A[gi, iu]), g[gi],
                   _vec(H[iz, iz]), _vec(H[iu, iz]), _vec(H[iu, iu]), grad[iz], grad[iu],
                   lbx[iu] - w[iu], ubx[iu] - w[iu]]
-        rows = [int(L.rate_idx[k])] + ([int(i) for i in L.soft_idx[k - 1]] if k >= 1 else [])
-        parts += [_vec(A[rows, iz]), _vec(A[rows, iu])]
-        lo = [float(lbg[rows[0]]) - g[rows[0]]]
-        hi = [float(ubg[rows[0]]) - g[rows[0]]]
+        rate = int(L.rate_idx[k])
+        soft = [int(i) for i in L.soft_idx[k - 1]] if k >= 1 else []
+        hrows = [rate] + [soft[j] for j in rows.upper] if k >= 1 else [rate]
+        parts += [_vec(A[hrows, iz]), _vec(A[hrows, iu])]
+        lo = [float(lbg[rate]) - g[rate]]
+        hi = [float(ubg[rate]) - g[rate]]
         if k >= 1:
             isl = L.sl_idx[k - 1]
-            for n, i in enumerate(rows[1:]):
-                s_bar = w[int(isl[slack_of_row[n]])]
-                lo.append(X(-1e4))      # masked in the C file: the soft rows are one-sided
-                hi.append(float(ubg[i]) - g[i] - s_bar)
+            # HPIPM's slacks are absolute (s = sigma_bar + d sigma): each bound moves by sigma_bar
+            side = [float(ubg[i]) - g[i] - w[int(isl[rows.slack_of_row[j]])]
+                    for j, i in enumerate(soft)]
+            for up, low in zip(rows.upper, rows.lower):
+                hi.append(side[up])
+                # the lower side of a pair is the mate row negated; a one-sided row's is masked
+                lo.append(-side[low] if low >= 0 else X(-1e4))
         parts += [ca.vertcat(*lo), ca.vertcat(*hi)]
         if k == 0:
             parts.append(lbx[iz] - w[iz])   # lbx = ubx = z_init on node 0
         else:
             isl = L.sl_idx[k - 1]
-            Hs = ca.vertcat(*[H[int(isl[s]), int(isl[s])] for s in slack_of_row])
-            gs = ca.vertcat(*[grad[int(isl[s])] - H[int(isl[s]), int(isl[s])] * w[int(isl[s])]
-                              for s in slack_of_row])
-            parts += [Hs, gs]
+            sig = [int(isl[rows.slack_of_row[j]]) for j in rows.upper]
+            parts += [ca.vertcat(*[H[i, i] for i in sig]),
+                      ca.vertcat(*[grad[i] - H[i, i] * w[i] for i in sig])]
     izN = L.z_idx[N].tolist()
     parts += [_vec(H[izN, izN]), grad[izN]]
     return ca.vertcat(*parts)
@@ -266,6 +334,10 @@ def c_source(name: str, nlp: NLPFunctions, sd: StageDataLayout, max_iter: int) -
             "NSL": str(NSL), "NQP": str(sd.nqp), "NW": str(L.nw), "NGC": str(L.ng),
             "ITER_MAX": str(int(max_iter)), "N2": str(condensed_blocks(L.N)),
             "SLACK_OF_ROW": ", ".join(str(s) for s in sd.slack_of_row),
+            "NSH": str(sd.rows.n_hpipm),
+            "HROW_OF_ROW": ", ".join(str(sd.rows.hpipm_row(j)[0]) for j in range(NSOFT)),
+            "IS_LOWER_ROW": ", ".join(str(int(sd.rows.hpipm_row(j)[1])) for j in range(NSOFT)),
+            "HAS_LOWER": ", ".join(str(int(low >= 0)) for low in sd.rows.lower),
             **{k: repr(float(v)) for k, v in TOLERANCES.items()},
             **{k: str(int(v)) for k, v in FACTORISATION.items()}}
     src = TEMPLATE.read_text()

@@ -112,6 +112,37 @@ def test_ocp_step_at_the_production_tolerances(recorded, monkeypatch):
     assert worst["stat"] <= ctrl.cfg.max_qp_kkt, worst
 
 
+def test_each_pair_of_soft_rows_is_one_two_sided_hpipm_row(monkeypatch):
+    """The corridor's two sides and the lateral acceleration's two signs are found as pairs
+    (their state/input gradients cancel exactly) and each goes to HPIPM as one two-sided row
+    with a lower and an upper slack; the V3 rows (gradients that do not cancel) and the speed
+    row stay one-sided. The fault caught: a pair's lower side solved or read back wrong (its
+    slack, its multiplier, the sign of its bound). A start 5.5 m LEFT of the line, at 15 m/s
+    in a 10 m/s segment, makes the lower sides bind; both IPMs run to tight residuals agree
+    as in the first test."""
+    ctrl = MPCController(PAR, CFG, shadow=None)
+    nlp = build_nlp(ctrl.horizon)
+    _, sd = hpipm_ocp._pack_stage_data(nlp, ctrl.cfg.hessian_regularisation)
+    name = formulation.SOFT_ROWS
+    pairs = {(name[u], name[lo] if lo >= 0 else None) for u, lo in zip(sd.rows.upper, sd.rows.lower)}
+    assert pairs == {("corridor_right", "corridor_left"), ("speed", None), ("v3_right", None),
+                     ("v3_left", None), ("lat_accel_pos", "lat_accel_neg")}, pairs
+    _, windows = _record(straight_course(length=400.0, half_width=4.0, limit=10.0),
+                         [0.0, -5.5, 0.0, 15.0, 0.0, 0.0, 0.0, 0.0], 3.0)
+    L = ctrl.layout
+    a, b = _steps(ctrl, True, monkeypatch)
+    left = 0.0
+    for X in windows:
+        w = b(X)[0]
+        ey = np.array([w[int(L.z_idx[k][formulation.IEY])] for k in range(1, L.N)])
+        sig = np.array([w[int(L.sl_idx[k - 1][0])] for k in range(1, L.N)])
+        left = max(left, float(np.max(np.where(ey < 0.0, sig, 0.0))))
+    assert left > 1.0, left                 # the corridor's lower side was violated
+    worst = _compare(ctrl, windows, a, b)
+    assert worst["u0"] <= 1e-8 and worst["plan"] <= 1e-7, worst
+    assert worst["lam"] <= 1e-8, worst
+
+
 def test_the_python_steps_packing_runs_compiled_with_the_uncompiled_numbers(recorded):
     """The packing of the QP data into HPIPM's stages (``mpc_qpdata_ocp``, 19 000 SX
     instructions) runs in the Python step as a compiled object, not in CasADi's virtual

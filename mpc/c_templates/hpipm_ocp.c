@@ -2,10 +2,12 @@
  * CasADi external Function (mpc/hpipm_ocp.py generates the @...@ values and compiles it).
  *
  * Only the real rows: a box on the two inputs at every stage, the fixed initial state as an
- * equality box at stage 0, the steering-rate row (two-sided) and the seven soft rows (one-sided,
- * upper) as general constraints; no bound on any state of nodes 1..N. The soft rows' slacks are
- * HPIPM's native upper slacks (Zu, zu; one per row), so the Riccati recursion runs over the 2
- * controls only. The horizon is partially condensed into N2 blocks (HPIPM's d_part_cond_qp)
+ * equality box at stage 0, the steering-rate row (two-sided) and the soft rows as general
+ * constraints; no bound on any state of nodes 1..N. The formulation's seven soft rows are
+ * NSH HPIPM rows: a pair of rows that bound the two sides of one quantity (the corridor, the
+ * lateral acceleration) is one two-sided row with a lower and an upper slack, the others are
+ * one-sided (upper; the lower side masked off). The slacks are HPIPM's native ones (Z, z), so
+ * the Riccati recursion runs over the 2 controls only. The horizon is partially condensed into N2 blocks (HPIPM's d_part_cond_qp)
  * before the interior point, unless N2 = N. HPIPM's memory is allocated once per CasADi memory
  * object (checkout) and reused.
  *
@@ -49,7 +51,9 @@
 #define N2 @N2@
 #define CONDENSE (N2 < N)
 #define NSTATS 6
-#define NG_MID (1 + NSOFT)
+#define NSH @NSH@        /* HPIPM's soft rows a node 1..N-1 (the formulation's NSOFT, pairs merged) */
+#define NG_MID (1 + NSH)    /* HPIPM's general rows a node 1..N-1: the steering rate, the soft rows */
+#define NGF_MID (1 + NSOFT) /* the formulation's rows a node 1..N-1 beside the gaps */
 #define MAX_MEM 1024   /* CasADi memory objects alive at once (each allocated on first checkout) */
 
 #define CAT2(a, b) a##b
@@ -58,6 +62,11 @@
 
 /* which of the NSL slacks of the MPC formulation softens soft row j */
 static const int SLACK_OF_ROW[NSOFT] = {@SLACK_OF_ROW@};
+/* formulation soft row j is HPIPM soft row HROW_OF_ROW[j], its lower side if IS_LOWER_ROW[j] */
+static const int HROW_OF_ROW[NSOFT] = {@HROW_OF_ROW@};
+static const int IS_LOWER_ROW[NSOFT] = {@IS_LOWER_ROW@};
+/* HPIPM soft row m is two-sided (a pair) */
+static const int HAS_LOWER[NSH] = {@HAS_LOWER@};
 
 typedef struct {
     void *m_dim, *m_block, *m_ws;     /* the three allocations, made once */
@@ -85,7 +94,8 @@ static int dims_nu(int k) { return k < N ? NU : 0; }
 static int dims_nbx(int k) { return k == 0 ? NX : 0; }
 static int dims_nbu(int k) { return k < N ? NU : 0; }
 static int dims_ng(int k) { return k == 0 ? 1 : (k < N ? NG_MID : 0); }
-static int dims_ns(int k) { return (k >= 1 && k < N) ? NSOFT : 0; }
+static int dims_ns(int k) { return (k >= 1 && k < N) ? NSH : 0; }
+static int dims_ngf(int k) { return k == 0 ? 1 : (k < N ? NGF_MID : 0); }
 
 #if CONDENSE
 #define FREE_COND(w) do { free((w)->m_cond); free((w)->m_cond0); } while (0)
@@ -169,14 +179,14 @@ static Work *work_new(void) {
     if (!m_ws) { free(m); FREE_COND(w); free(m_dim); free(w); return NULL; }
     d_ocp_qp_ipm_ws_create(idim, &w->arg, &w->ws, m_ws);
     /* the structure: indices set once */
-    int idxbu[NU], idxbx[NX], idxs[NSOFT];
+    int idxbu[NU], idxbx[NX], idxs[NSH];
     for (int i = 0; i < NU; i++) idxbu[i] = i;
     for (int i = 0; i < NX; i++) idxbx[i] = i;
     for (int k = 0; k < N; k++) d_ocp_qp_set_idxbu(k, idxbu, &w->qp);
     d_ocp_qp_set_idxbx(0, idxbx, &w->qp);
     for (int k = 1; k < N; k++) {
         /* constraint numbering [bu, bx, g]: soft row j is g row 1 + j */
-        for (int j = 0; j < NSOFT; j++) idxs[j] = NU + 1 + j;
+        for (int j = 0; j < NSH; j++) idxs[j] = NU + 1 + j;
         d_ocp_qp_set_idxs(k, idxs, &w->qp);
     }
     w->m_dim = m_dim; w->m_block = m; w->m_ws = m_ws;
@@ -261,11 +271,13 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
             return 0;
         }
     }
-    double ones_u[NU], mask_g[NG_MID], zeros_s[NSOFT], ones_s[NSOFT], Zl[NSOFT];
+    double ones_u[NU], mask_g[NG_MID], zeros_s[NSH], mask_ls[NSH], Zl[NSH], zl[NSH];
     for (int i = 0; i < NU; i++) ones_u[i] = 1.0;
     mask_g[0] = 1.0;
-    for (int j = 0; j < NSOFT; j++) { mask_g[1 + j] = 0.0; zeros_s[j] = 0.0; ones_s[j] = 1.0; Zl[j] = 1.0; }
-    (void)ones_s;
+    for (int j = 0; j < NSH; j++) {
+        mask_g[1 + j] = mask_ls[j] = (double)HAS_LOWER[j];
+        zeros_s[j] = 0.0;
+    }
     const double *Zu_of[N], *zu_of[N];   /* each stage's slack costs, for the multipliers */
     /* unpack the stages (column-major blocks, order of _pack_stage_data) */
     for (int k = 0; k < N; k++) {
@@ -289,17 +301,23 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
             d_ocp_qp_set_lbx(0, (double *)d, qp);
             d_ocp_qp_set_ubx(0, (double *)d, qp); d += NX;
         } else {
-            Zu_of[k] = d;
-            d_ocp_qp_set_Zu(k, (double *)d, qp);
-            d_ocp_qp_set_Zl(k, Zl, qp); d += NSOFT;
-            zu_of[k] = d;
-            d_ocp_qp_set_zu(k, (double *)d, qp);
-            d_ocp_qp_set_zl(k, zeros_s, qp); d += NSOFT;
+            /* one slack cost per HPIPM soft row, the same on both sides of a pair (they share the
+             * formulation's slack); a one-sided row's lower side and its slack are masked off */
+            const double *Z = d, *z = d + NSH;
+            for (int j = 0; j < NSH; j++) {
+                Zl[j] = HAS_LOWER[j] ? Z[j] : 1.0;
+                zl[j] = HAS_LOWER[j] ? z[j] : 0.0;
+            }
+            Zu_of[k] = Z; zu_of[k] = z;
+            d_ocp_qp_set_Zu(k, (double *)Z, qp);
+            d_ocp_qp_set_Zl(k, Zl, qp);
+            d_ocp_qp_set_zu(k, (double *)z, qp);
+            d_ocp_qp_set_zl(k, zl, qp);
+            d += 2 * NSH;
             d_ocp_qp_set_lls(k, zeros_s, qp);
             d_ocp_qp_set_lus(k, zeros_s, qp);
-            /* the soft rows are one-sided (upper): their lower side and its slack are off */
             d_ocp_qp_set_lg_mask(k, mask_g, qp);
-            d_ocp_qp_set_lls_mask(k, zeros_s, qp);
+            d_ocp_qp_set_lls_mask(k, mask_ls, qp);
         }
         d_ocp_qp_set_lbu_mask(k, ones_u, qp);
         d_ocp_qp_set_ubu_mask(k, ones_u, qp);
@@ -325,7 +343,7 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
     d_ocp_qp_ipm_get_max_res_comp(&W->ws, &r_comp);
 
     double *x = res[0], *lx = res[1], *lg = res[2], *st = res[3];
-    double u[NU], xs[NX], su[NSOFT], lus[NSOFT], pi[NX];
+    double u[NU], xs[NX], sl[NSH], su[NSH], lls[NSH], lus[NSH], pi[NX];
     double l_lb[NU + NX], l_ub[NU + NX], l_lg[NG_MID], l_ug[NG_MID];
     int iw_pos = 0, ig_pos = 0;
     for (int k = 0; k <= N; k++) {
@@ -342,34 +360,41 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
             for (int i = 0; i < NU; i++) lx[iw_pos + NX + i] = l_ub[i] - l_lb[i];
             if (k == 0) for (int i = 0; i < NX; i++) lx[iw_pos + i] = l_ub[NU + i] - l_lb[NU + i];
         }
-        int ng = dims_ng(k);
         d_ocp_qp_sol_get_lam_lg(k, &W->sol, l_lg);
         d_ocp_qp_sol_get_lam_ug(k, &W->sol, l_ug);
         d_ocp_qp_sol_get_pi(k, &W->sol, pi);
         if (lg) {
             for (int i = 0; i < NX; i++) lg[ig_pos + i] = pi[i];
             lg[ig_pos + NX] = l_ug[0] - l_lg[0];
-            for (int j = 1; j < ng; j++) lg[ig_pos + NX + j] = l_ug[j];
+            if (k >= 1)
+                for (int j = 0; j < NSOFT; j++) {
+                    int m = 1 + HROW_OF_ROW[j];
+                    lg[ig_pos + NX + 1 + j] = IS_LOWER_ROW[j] ? l_lg[m] : l_ug[m];
+                }
         }
-        ig_pos += NX + ng;
+        ig_pos += NX + dims_ngf(k);
         int pos_sl = iw_pos + NX + NU;
         iw_pos += NX + NU;
         if (k >= 1) {
+            d_ocp_qp_sol_get_sl(k, &W->sol, sl);
             d_ocp_qp_sol_get_su(k, &W->sol, su);
+            d_ocp_qp_sol_get_lam_ls(k, &W->sol, lls);
             d_ocp_qp_sol_get_lam_us(k, &W->sol, lus);
             for (int s = 0; s < NSL; s++) {
                 /* sigma = the largest slack among the rows it softens (at most one of a pair
                  * is violated: they bound opposite sides). Its bound multiplier from HPIPM's
-                 * per-row slack stationarity (Zu s_j + zu - lam_ug_j - lam_us_j = 0) summed
-                 * over the rows j of sigma, in the formulation's terms:
-                 * lam_x = Zu (sum s_j - sigma) + (n - 1) zu - sum lam_us_j */
+                 * per-side slack stationarity (Z s_j + z - lam_g_j - lam_s_j = 0, s_j the
+                 * slack of row j's side) summed over the rows j of sigma, in the
+                 * formulation's terms: lam_x = Z (sum s_j - sigma) + (n - 1) z - sum lam_s_j */
                 double ssum = 0.0, lsum = 0.0, sig = 0.0, Zs = 0.0, zs = 0.0;
                 int cnt = 0;
                 for (int j = 0; j < NSOFT; j++) {
                     if (SLACK_OF_ROW[j] != s) continue;
-                    if (cnt == 0 || su[j] > sig) sig = su[j];
-                    ssum += su[j]; lsum += lus[j];
-                    Zs = Zu_of[k][j]; zs = zu_of[k][j];
+                    int m = HROW_OF_ROW[j];
+                    double sj = IS_LOWER_ROW[j] ? sl[m] : su[m];
+                    if (cnt == 0 || sj > sig) sig = sj;
+                    ssum += sj; lsum += IS_LOWER_ROW[j] ? lls[m] : lus[m];
+                    Zs = Zu_of[k][m]; zs = zu_of[k][m];
                     cnt++;
                 }
                 if (x) x[pos_sl + s] = sig;

@@ -100,7 +100,7 @@ HOT_SOLVE = """#if !CONDENSE
         static const double shift_of[N] = {@SHIFT@};
         struct d_ocp_qp_sol *fs = &W->sol;      /* the previous call's expanded solution */
         for (int k = 0; k <= N; k++) {
-            int nux = dims_nu(k) + NX, ns = dims_ns(k);
+            int nux = dims_nu(k) + dims_nx(k), ns = dims_ns(k);
             int nc = 2 * (dims_nbu(k) + dims_nbx(k)) + 2 * dims_ng(k) + 2 * ns;
             double *ux = fs->ux[k].pa;
             for (int j = 0; j < nux; j++) ux[j] = 0.0;

@@ -5,7 +5,9 @@ infinite ones become +-1e4) and carries the four slacks of a node as extra contr
 Riccati recursion, 44 inequalities a stage). Here the same Gauss-Newton QP goes to
 ``d_ocp_qp_ipm`` directly, with only its real rows:
 
-- stage 0: the initial state fixed (an equality box), the two input boxes, the steering-rate row;
+- stage 0: the two input boxes and the steering-rate row; the initial state is fixed, so it is
+  not a variable (HPIPM's nx_0 = 0): its step is folded into b_0, r_0 and the rate row's bounds
+  in the C file, and its multiplier recovered from stationarity;
 - stages 1..N-1: the two input boxes, the steering-rate row (two-sided) and the soft rows as
   general constraints with HPIPM's own slacks (``Z``, ``z``), so the Riccati recursion runs over
   the 2 controls only. The formulation's seven soft rows are five HPIPM rows: a pair of rows

@@ -1,8 +1,9 @@
 /* The MPC's Gauss-Newton QP solved by HPIPM's own OCP QP interface (d_ocp_qp_ipm), as a
  * CasADi external Function (mpc/hpipm_ocp.py generates the @...@ values and compiles it).
  *
- * Only the real rows: a box on the two inputs at every stage, the fixed initial state as an
- * equality box at stage 0, the steering-rate row (two-sided) and the soft rows as general
+ * Only the real rows: a box on the two inputs at every stage (the fixed initial state is not a
+ * variable: nx_0 = 0, its step folded into stage 0's data), the steering-rate row (two-sided)
+ * and the soft rows as general
  * constraints; no bound on any state of nodes 1..N. The formulation's seven soft rows are
  * NSH HPIPM rows: a pair of rows that bound the two sides of one quantity (the corridor, the
  * lateral acceleration) is one two-sided row with a lower and an upper slack, the others are
@@ -89,9 +90,11 @@ typedef struct {
 static Work *pool[MAX_MEM];
 static int pool_taken[MAX_MEM];
 
-static int dims_nx(int k) { (void)k; return NX; }
+/* the initial state is fixed: it is eliminated from stage 0 (nx = 0) instead of an equality
+ * box, its contribution folded into b_0, r_0 and the rate row's bounds */
+static int dims_nx(int k) { return k == 0 ? 0 : NX; }
 static int dims_nu(int k) { return k < N ? NU : 0; }
-static int dims_nbx(int k) { return k == 0 ? NX : 0; }
+static int dims_nbx(int k) { (void)k; return 0; }
 static int dims_nbu(int k) { return k < N ? NU : 0; }
 static int dims_ng(int k) { return k == 0 ? 1 : (k < N ? NG_MID : 0); }
 static int dims_ns(int k) { return (k >= 1 && k < N) ? NSH : 0; }
@@ -179,11 +182,9 @@ static Work *work_new(void) {
     if (!m_ws) { free(m); FREE_COND(w); free(m_dim); free(w); return NULL; }
     d_ocp_qp_ipm_ws_create(idim, &w->arg, &w->ws, m_ws);
     /* the structure: indices set once */
-    int idxbu[NU], idxbx[NX], idxs[NSH];
+    int idxbu[NU], idxs[NSH];
     for (int i = 0; i < NU; i++) idxbu[i] = i;
-    for (int i = 0; i < NX; i++) idxbx[i] = i;
     for (int k = 0; k < N; k++) d_ocp_qp_set_idxbu(k, idxbu, &w->qp);
-    d_ocp_qp_set_idxbx(0, idxbx, &w->qp);
     for (int k = 1; k < N; k++) {
         /* constraint numbering [bu, bx, g]: soft row j is g row 1 + j */
         for (int j = 0; j < NSH; j++) idxs[j] = NU + 1 + j;
@@ -279,8 +280,40 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
         zeros_s[j] = 0.0;
     }
     const double *Zu_of[N], *zu_of[N];   /* each stage's slack costs, for the multipliers */
+    /* stage 0's data, kept for the initial state's multiplier: A_0, Q_0, S_0, q_0, C_0, x_0 */
+    const double *A0 = d, *Q0 = d + NX * NX + NX * NU + NX, *S0 = Q0 + NX * NX;
+    const double *q0 = S0 + NU * NX + NU * NU, *C0 = q0 + NX + 3 * NU, *x0 = C0 + NX + NU + 2;
     /* unpack the stages (column-major blocks, order of _pack_stage_data) */
-    for (int k = 0; k < N; k++) {
+    {
+        /* stage 0 with x_0 fixed: b_0 + A_0 x_0, r_0 + S_0 x_0, the rate row's bounds - C_0 x_0 */
+        const double *B0 = A0 + NX * NX, *b0 = B0 + NX * NU, *R0 = S0 + NU * NX, *r0 = q0 + NX;
+        const double *lbu0 = r0 + NU, *ubu0 = lbu0 + NU, *D0 = C0 + NX, *lg0 = D0 + NU, *ug0 = lg0 + 1;
+        double b[NX], r[NU], lo, hi, cx = 0.0;
+        for (int i = 0; i < NX; i++) {
+            b[i] = b0[i];
+            for (int j = 0; j < NX; j++) b[i] += A0[i + NX * j] * x0[j];
+        }
+        for (int i = 0; i < NU; i++) {
+            r[i] = r0[i];
+            for (int j = 0; j < NX; j++) r[i] += S0[i + NU * j] * x0[j];
+        }
+        for (int j = 0; j < NX; j++) cx += C0[j] * x0[j];
+        lo = lg0[0] - cx; hi = ug0[0] - cx;
+        d_ocp_qp_set_B(0, (double *)B0, qp);
+        d_ocp_qp_set_b(0, b, qp);
+        d_ocp_qp_set_R(0, (double *)R0, qp);
+        d_ocp_qp_set_r(0, r, qp);
+        d_ocp_qp_set_lbu(0, (double *)lbu0, qp);
+        d_ocp_qp_set_ubu(0, (double *)ubu0, qp);
+        d_ocp_qp_set_D(0, (double *)D0, qp);
+        d_ocp_qp_set_lg(0, &lo, qp);
+        d_ocp_qp_set_ug(0, &hi, qp);
+        d_ocp_qp_set_lbu_mask(0, ones_u, qp);
+        d_ocp_qp_set_ubu_mask(0, ones_u, qp);
+        Zu_of[0] = zu_of[0] = 0;
+        d = x0 + NX;
+    }
+    for (int k = 1; k < N; k++) {
         Zu_of[k] = zu_of[k] = 0;
         int ng = dims_ng(k);
         d_ocp_qp_set_A(k, (double *)d, qp); d += NX * NX;
@@ -297,10 +330,7 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
         d_ocp_qp_set_D(k, (double *)d, qp); d += ng * NU;
         d_ocp_qp_set_lg(k, (double *)d, qp); d += ng;
         d_ocp_qp_set_ug(k, (double *)d, qp); d += ng;
-        if (k == 0) {
-            d_ocp_qp_set_lbx(0, (double *)d, qp);
-            d_ocp_qp_set_ubx(0, (double *)d, qp); d += NX;
-        } else {
+        {
             /* one slack cost per HPIPM soft row, the same on both sides of a pair (they share the
              * formulation's slack); a one-sided row's lower side and its slack are masked off */
             const double *Z = d, *z = d + NSH;
@@ -347,7 +377,8 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
     double l_lb[NU + NX], l_ub[NU + NX], l_lg[NG_MID], l_ug[NG_MID];
     int iw_pos = 0, ig_pos = 0;
     for (int k = 0; k <= N; k++) {
-        d_ocp_qp_sol_get_x(k, &W->sol, xs);
+        if (k == 0) memcpy(xs, x0, NX * sizeof(double));
+        else d_ocp_qp_sol_get_x(k, &W->sol, xs);
         if (x) memcpy(x + iw_pos, xs, NX * sizeof(double));
         if (lx) memset(lx + iw_pos, 0, NX * sizeof(double));
         if (k == N) { iw_pos += NX; break; }
@@ -356,13 +387,20 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
         /* box multipliers, HPIPM order [bu, bx] */
         d_ocp_qp_sol_get_lam_lb(k, &W->sol, l_lb);
         d_ocp_qp_sol_get_lam_ub(k, &W->sol, l_ub);
-        if (lx) {
-            for (int i = 0; i < NU; i++) lx[iw_pos + NX + i] = l_ub[i] - l_lb[i];
-            if (k == 0) for (int i = 0; i < NX; i++) lx[iw_pos + i] = l_ub[NU + i] - l_lb[NU + i];
-        }
+        if (lx) for (int i = 0; i < NU; i++) lx[iw_pos + NX + i] = l_ub[i] - l_lb[i];
         d_ocp_qp_sol_get_lam_lg(k, &W->sol, l_lg);
         d_ocp_qp_sol_get_lam_ug(k, &W->sol, l_ug);
         d_ocp_qp_sol_get_pi(k, &W->sol, pi);
+        if (lx && k == 0) {
+            /* the fixed initial state's multiplier, from stationarity with respect to x_0:
+             * lam = -(Q_0 x_0 + S_0' u_0 + q_0 + A_0' pi_0 + C_0' (lam_ug - lam_lg)) */
+            for (int i = 0; i < NX; i++) {
+                double g = q0[i] + C0[i] * (l_ug[0] - l_lg[0]);
+                for (int j = 0; j < NX; j++) g += Q0[j + NX * i] * x0[j] + A0[j + NX * i] * pi[j];
+                for (int j = 0; j < NU; j++) g += S0[j + NU * i] * u[j];
+                lx[iw_pos + i] = -g;
+            }
+        }
         if (lg) {
             for (int i = 0; i < NX; i++) lg[ig_pos + i] = pi[i];
             lg[ig_pos + NX] = l_ug[0] - l_lg[0];

@@ -26,7 +26,11 @@ Variants:
   shifted in time like the plan (stage k takes the interpolation of k and k+1 at
   ``control_period / stage_length``), condensed with ``d_part_cond_qp_cond_sol``, every
   complementarity pair below ``mu_min`` (1e-4, or 1e-2) scaled up to it; at most 8 iterations,
-  then a cold re-solve.
+  then a cold re-solve. ``hot-shifted-mu1e-3`` and ``hot-shifted-cap4`` .. ``-cap10``: the same
+  with ``mu_min`` 1e-3, or at most 4, 5, 6 or 10 hot iterations before the cold re-solve.
+- ``hot-clip``, ``hot-clip-cap4``, ``hot-shifted-clip``: the hot start with HPIPM's own floor
+  on the multipliers and slacks (``lam0_min = t0_min = 1e-3``) instead of ``mu_min``; the first
+  two from the previous call's condensed solution as it is (no shift, no re-condensing).
 """
 from __future__ import annotations
 
@@ -82,6 +86,11 @@ VARIANTS = (
     Variant("hot", hot=True),
     Variant("hot-shifted", hot=True, shift=True),
     Variant("hot-shifted-mu1e-2", hot=True, shift=True, mu_min=1e-2),
+    Variant("hot-shifted-mu1e-3", hot=True, shift=True, mu_min=1e-3),
+    Variant("hot-shifted-cap4", hot=True, shift=True, cap=4),
+    Variant("hot-shifted-cap5", hot=True, shift=True, cap=5),
+    Variant("hot-shifted-cap6", hot=True, shift=True, cap=6),
+    Variant("hot-shifted-cap10", hot=True, shift=True, cap=10),
 )
 BY_NAME = {v.name: v for v in VARIANTS}
 

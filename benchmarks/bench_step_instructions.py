@@ -14,7 +14,10 @@ reports the instructions per cycle (controller step and the plant's RK4 step) sp
 they run: HPIPM and BLASFEO, CasADi (its virtual machine and glue), the compiled objects (stage
 maps, delay predictor, the OCP solver's glue), numpy, the Python interpreter, libc/libm.
 Instructions are not time: the interpreter's instructions run at a lower rate than BLASFEO's
-kernels, and cache misses cost cycles that are not counted. Needs valgrind (exit 2 without).
+kernels, and cache misses cost cycles that are not counted. The child runs with
+``PYTHONHASHSEED=0`` unless the caller sets one, and leaves without the interpreter's shutdown
+(which would be counted, at a cost that differs from run to run). Needs valgrind (exit 2
+without).
 """
 from __future__ import annotations
 
@@ -79,7 +82,9 @@ def child(steps: int, warmup: int, flag_dir: str) -> int:
     its = cycles(steps)
     Path(flag_dir, "done.json").write_text(json.dumps(
         {"qp_iterations": its, "fallbacks": dict(ctrl.fallback_counts)}))
-    return 0
+    # out now, without the interpreter's shutdown: it would be counted (the instrumentation is
+    # on to the end), 0.1-0.3 M a cycle of the interpreter's that no cycle costs
+    os._exit(0)
 
 
 def split(profile: Path) -> dict[str, int]:
@@ -141,7 +146,10 @@ def main(argv: list[str] | None = None) -> int:
                "--warmup", str(args.warmup), "--child", d]
         print(f"bench_step_instructions: set-up and {args.warmup} cycles uninstrumented ...",
               flush=True)
-        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        # one hash seed for every run (dict and set orders), unless the caller sets one
+        env = {**os.environ, "PYTHONHASHSEED": os.environ.get("PYTHONHASHSEED", "0")}
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                                env=env)
         while not Path(d, "ready").exists():
             if proc.poll() is not None:
                 print(proc.stderr.read()[-2000:] if proc.stderr else "", file=sys.stderr)

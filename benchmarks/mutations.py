@@ -157,6 +157,16 @@ MUTATIONS: list[Mutation] = [
              "mpc/hpipm_ocp.py", "    if compiled and not mx_packing:\n        pack = jit.compiled(pack, PACK_FLAGS)\n",
              "",
              ("tests/test_mpc_hpipm_ocp.py::test_the_python_steps_packing_runs_compiled_with_the_uncompiled_numbers",)),
+    Mutation("ocp-pair-lower-side-sign", "codegen",
+             "the lower bound of a merged pair of soft rows given its mate's bound unnegated",
+             "mpc/hpipm_ocp.py", "lo.append(-side[low] if low >= 0 else X(-1e4))",
+             "lo.append(side[low] if low >= 0 else X(-1e4))",
+             ("tests/test_mpc_hpipm_ocp.py::test_each_pair_of_soft_rows_is_one_two_sided_hpipm_row",)),
+    Mutation("ocp-x0-multiplier-sign", "codegen",
+             "the eliminated initial state's multiplier returned with the wrong sign",
+             "mpc/c_templates/hpipm_ocp.c", "                lx[iw_pos + i] = -g;",
+             "                lx[iw_pos + i] = g;",
+             ("tests/test_mpc_hpipm_ocp.py::test_ocp_qp_has_the_conic_qps_solution_on_recorded_windows",)),
 ]
 
 

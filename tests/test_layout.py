@@ -69,13 +69,15 @@ def test_dynamic_imports_are_only_the_cli_dispatch():
 
 
 def private_reads(tree: ast.AST) -> list[tuple[int, str]]:
-    """``x._name`` where x is not ``self``, ``cls`` or ``super()`` (dunders allowed)."""
+    """``x._name`` where x is not ``self``, ``cls`` or ``super()`` (dunders allowed; so is
+    ``os._exit``, the standard library's documented exit without clean-up)."""
     out = []
     for node in ast.walk(tree):
         if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
                 and not (node.attr.startswith("__") and node.attr.endswith("__"))):
             v = node.value
-            if isinstance(v, ast.Name) and v.id in ("self", "cls"):
+            if isinstance(v, ast.Name) and (v.id in ("self", "cls")
+                                            or (v.id == "os" and node.attr == "_exit")):
                 continue
             if isinstance(v, ast.Call) and isinstance(v.func, ast.Name) and v.func.id == "super":
                 continue
@@ -88,7 +90,7 @@ def test_no_module_reads_another_objects_private_attribute():
              for p in package_sources()
              for line, expr in private_reads(ast.parse(p.read_text()))]
     assert found == []
-    assert private_reads(ast.parse("x = rt._stop_request\nself._a = super()._b")) == [
+    assert private_reads(ast.parse("x = rt._stop_request\nself._a = super()._b\nos._exit(0)")) == [
         (1, "rt._stop_request")]
 
 

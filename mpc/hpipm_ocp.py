@@ -303,7 +303,7 @@ def _packed(nlp: NLPFunctions, w: Any, P: Any, H: Any, grad: Any, A: Any, g: Any
                   lbx[iu] - w[iu], ubx[iu] - w[iu]]
         rate = int(L.rate_idx[k])
         soft = [int(i) for i in L.soft_idx[k - 1]] if k >= 1 else []
-        hrows = [rate] + [soft[j] for j in rows.upper] if k >= 1 else [rate]
+        hrows = [rate] + [soft[j] for j in rows.upper if soft]
         parts += [_vec(A[hrows, iz]), _vec(A[hrows, iu])]
         lo = [float(lbg[rate]) - g[rate]]
         hi = [float(ubg[rate]) - g[rate]]
@@ -320,7 +320,6 @@ def _packed(nlp: NLPFunctions, w: Any, P: Any, H: Any, grad: Any, A: Any, g: Any
         if k == 0:
             parts.append(lbx[iz] - w[iz])   # lbx = ubx = z_init on node 0
         else:
-            isl = L.sl_idx[k - 1]
             sig = [int(isl[rows.slack_of_row[j]]) for j in rows.upper]
             parts += [ca.vertcat(*[H[i, i] for i in sig]),
                       ca.vertcat(*[grad[i] - H[i, i] * w[i] for i in sig])]

@@ -3,13 +3,13 @@
  *
  * Only the real rows: a box on the two inputs at every stage (the fixed initial state is not a
  * variable: nx_0 = 0, its step folded into stage 0's data), the steering-rate row (two-sided)
- * and the soft rows as general
- * constraints; no bound on any state of nodes 1..N. The formulation's seven soft rows are
- * NSH HPIPM rows: a pair of rows that bound the two sides of one quantity (the corridor, the
- * lateral acceleration) is one two-sided row with a lower and an upper slack, the others are
- * one-sided (upper; the lower side masked off). The slacks are HPIPM's native ones (Z, z), so
- * the Riccati recursion runs over the 2 controls only. The horizon is partially condensed into N2 blocks (HPIPM's d_part_cond_qp)
- * before the interior point, unless N2 = N. HPIPM's memory is allocated once per CasADi memory
+ * and the soft rows as general constraints; no bound on any state of nodes 1..N. The
+ * formulation's seven soft rows are NSH HPIPM rows: a pair of rows that bound the two sides of
+ * one quantity (the corridor, the lateral acceleration) is one two-sided row with a lower and
+ * an upper slack, the others are one-sided (upper; the lower side masked off). The slacks are
+ * HPIPM's native ones (Z, z), so the Riccati recursion runs over the 2 controls only. The
+ * horizon is partially condensed into N2 blocks (HPIPM's d_part_cond_qp) before the interior
+ * point, unless N2 = N. HPIPM's memory is allocated once per CasADi memory
  * object (checkout) and reused.
  *
  * in  0 "qp"   : the stage data packed as in mpc/hpipm_ocp.py (_pack_stage_data)
@@ -330,25 +330,23 @@ int FN(const casadi_real **arg, casadi_real **res, casadi_int *iw, casadi_real *
         d_ocp_qp_set_D(k, (double *)d, qp); d += ng * NU;
         d_ocp_qp_set_lg(k, (double *)d, qp); d += ng;
         d_ocp_qp_set_ug(k, (double *)d, qp); d += ng;
-        {
-            /* one slack cost per HPIPM soft row, the same on both sides of a pair (they share the
-             * formulation's slack); a one-sided row's lower side and its slack are masked off */
-            const double *Z = d, *z = d + NSH;
-            for (int j = 0; j < NSH; j++) {
-                Zl[j] = HAS_LOWER[j] ? Z[j] : 1.0;
-                zl[j] = HAS_LOWER[j] ? z[j] : 0.0;
-            }
-            Zu_of[k] = Z; zu_of[k] = z;
-            d_ocp_qp_set_Zu(k, (double *)Z, qp);
-            d_ocp_qp_set_Zl(k, Zl, qp);
-            d_ocp_qp_set_zu(k, (double *)z, qp);
-            d_ocp_qp_set_zl(k, zl, qp);
-            d += 2 * NSH;
-            d_ocp_qp_set_lls(k, zeros_s, qp);
-            d_ocp_qp_set_lus(k, zeros_s, qp);
-            d_ocp_qp_set_lg_mask(k, mask_g, qp);
-            d_ocp_qp_set_lls_mask(k, mask_ls, qp);
+        /* one slack cost per HPIPM soft row, the same on both sides of a pair (they share the
+         * formulation's slack); a one-sided row's lower side and its slack are masked off */
+        const double *Z = d, *z = d + NSH;
+        for (int j = 0; j < NSH; j++) {
+            Zl[j] = HAS_LOWER[j] ? Z[j] : 1.0;
+            zl[j] = HAS_LOWER[j] ? z[j] : 0.0;
         }
+        Zu_of[k] = Z; zu_of[k] = z;
+        d_ocp_qp_set_Zu(k, (double *)Z, qp);
+        d_ocp_qp_set_Zl(k, Zl, qp);
+        d_ocp_qp_set_zu(k, (double *)z, qp);
+        d_ocp_qp_set_zl(k, zl, qp);
+        d += 2 * NSH;
+        d_ocp_qp_set_lls(k, zeros_s, qp);
+        d_ocp_qp_set_lus(k, zeros_s, qp);
+        d_ocp_qp_set_lg_mask(k, mask_g, qp);
+        d_ocp_qp_set_lls_mask(k, mask_ls, qp);
         d_ocp_qp_set_lbu_mask(k, ones_u, qp);
         d_ocp_qp_set_ubu_mask(k, ones_u, qp);
     }
